@@ -1,0 +1,108 @@
+"""The quadrotor's equations of motion, written once, and the fast batched integrator.
+
+:func:`rotor_wrench` (rotor speeds -> body thrust and torque) is the one statement of the paper's
+propeller law and plus-shape geometry; both the fast integrator and the reference integrator
+(:mod:`quadrl.sim.reference`) call it. :func:`integrate` advances ``N`` vehicles over one control
+step with commands held constant, by classic fourth-order Runge-Kutta on ``n_substeps`` equal
+substeps, renormalizing the quaternion after each substep.
+
+Written for numba because the per-vehicle work is a few hundred flops: NumPy's per-call
+overhead would dominate at the batch sizes of a single Gymnasium environment (N = 1).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from quadrl.sim.vehicle import GRAVITY, YAW_DRAG_M
+
+
+@numba.njit(cache=True, inline="always")
+def rotor_wrench(k_T, arm, rpm1, rpm2, rpm3, rpm4):
+    """Body-frame collective thrust and torques of the plus-shaped quadrotor (SPEC 1).
+
+    ``T_i = k_T * Omega_i^2`` [paper Eq. thrust]; motor 1 on +x, 2 on +y, 3 on -x, 4 on -y;
+    ``F = sum T_i`` along body z, ``tau = (L (T1 - T3), L (T2 - T4), b (T1 - T2 + T3 - T4))``.
+    Returns ``(F, tau_x, tau_y, tau_z)`` in N and N m.
+    """
+    t1 = k_T * rpm1 * rpm1
+    t2 = k_T * rpm2 * rpm2
+    t3 = k_T * rpm3 * rpm3
+    t4 = k_T * rpm4 * rpm4
+    return (
+        t1 + t2 + t3 + t4,
+        arm * (t1 - t3),
+        arm * (t2 - t4),
+        YAW_DRAG_M * (t1 - t2 + t3 - t4),
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _derivative(s, out, accel_per_thrust, tx, ty, tz, ixx, iyy, izz):
+    """Time derivative of the 13-value state ``s`` (see :mod:`quadrl.sim.state`) into ``out``.
+
+    ``accel_per_thrust`` is ``F / m``; torques are constant over the control step.
+    p' = v;  v' = R e_z F/m + g;  q' = q (x) (0, omega) / 2;  I omega' = tau - omega x I omega.
+    """
+    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+    wx, wy, wz = s[10], s[11], s[12]
+    out[0] = s[3]
+    out[1] = s[4]
+    out[2] = s[5]
+    out[3] = 2.0 * (qx * qz + qw * qy) * accel_per_thrust
+    out[4] = 2.0 * (qy * qz - qw * qx) * accel_per_thrust
+    out[5] = (1.0 - 2.0 * (qx * qx + qy * qy)) * accel_per_thrust - GRAVITY
+    out[6] = 0.5 * (-qx * wx - qy * wy - qz * wz)
+    out[7] = 0.5 * (qw * wx + qy * wz - qz * wy)
+    out[8] = 0.5 * (qw * wy - qx * wz + qz * wx)
+    out[9] = 0.5 * (qw * wz + qx * wy - qy * wx)
+    out[10] = (tx - (izz - iyy) * wy * wz) / ixx
+    out[11] = (ty - (ixx - izz) * wz * wx) / iyy
+    out[12] = (tz - (iyy - ixx) * wx * wy) / izz
+
+
+@numba.njit(cache=True)
+def _integrate(state, rpm, mass, arm, k_T, inertia, dt, n_substeps):
+    n = state.shape[0]
+    h = dt / n_substeps
+    y = np.empty(13)
+    tmp = np.empty(13)
+    k1 = np.empty(13)
+    k2 = np.empty(13)
+    k3 = np.empty(13)
+    k4 = np.empty(13)
+    for i in range(n):
+        thrust, tx, ty, tz = rotor_wrench(k_T[i], arm[i], rpm[i, 0], rpm[i, 1], rpm[i, 2], rpm[i, 3])
+        a = thrust / mass[i]
+        ixx, iyy, izz = inertia[i, 0], inertia[i, 1], inertia[i, 2]
+        for j in range(13):
+            y[j] = state[i, j]
+        for _ in range(n_substeps):
+            _derivative(y, k1, a, tx, ty, tz, ixx, iyy, izz)
+            for j in range(13):
+                tmp[j] = y[j] + 0.5 * h * k1[j]
+            _derivative(tmp, k2, a, tx, ty, tz, ixx, iyy, izz)
+            for j in range(13):
+                tmp[j] = y[j] + 0.5 * h * k2[j]
+            _derivative(tmp, k3, a, tx, ty, tz, ixx, iyy, izz)
+            for j in range(13):
+                tmp[j] = y[j] + h * k3[j]
+            _derivative(tmp, k4, a, tx, ty, tz, ixx, iyy, izz)
+            for j in range(13):
+                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            norm = np.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+            for j in range(6, 10):
+                y[j] /= norm
+        for j in range(13):
+            state[i, j] = y[j]
+
+
+def integrate(state: np.ndarray, rpm: np.ndarray, vehicles, dt: float, n_substeps: int) -> None:
+    """Advance ``state`` ``(N, 13)`` in place by ``dt`` seconds with rotor speeds ``rpm``
+    ``(N, 4)`` (already saturated) held constant, using ``n_substeps`` RK4 substeps.
+
+    ``vehicles`` is a :class:`~quadrl.sim.vehicle.Vehicles` batch of the same ``N``; its current
+    mass, arm, thrust coefficient and inertia are read at every call.
+    """
+    _integrate(state, rpm, vehicles.m, vehicles.L, vehicles.thrust_coeff, vehicles.inertia, float(dt), int(n_substeps))
