@@ -22,7 +22,9 @@ from quadrl.sim.vehicle import GRAVITY, YAW_DRAG_M
 def rotor_wrench(k_T, arm, rpm1, rpm2, rpm3, rpm4):
     """Body-frame collective thrust and torques of the plus-shaped quadrotor (SPEC 1).
 
-    ``T_i = k_T * Omega_i^2`` [paper Eq. thrust]; motor 1 on +x, 2 on +y, 3 on -x, 4 on -y;
+    ``T_i = k_T * Omega_i^2`` [paper Eq. thrust]; motor 1 on +y, 2 on -x, 3 on -y, 4 on +x
+    (the arm positions for which r_i x (0, 0, T_i) gives these torques in the body frame x forward,
+    y left, z up);
     ``F = sum T_i`` along body z, ``tau = (L (T1 - T3), L (T2 - T4), b (T1 - T2 + T3 - T4))``.
     Returns ``(F, tau_x, tau_y, tau_z)`` in N and N m.
     """

@@ -53,7 +53,8 @@ def inertia_diagonal(mass_kg: np.ndarray, hub_radius_m: np.ndarray, arm_m: np.nd
 
 
 def _as_param_array(name: str, value, n: int | None) -> np.ndarray:
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+    # A copy: the batch owns its arrays and update() writes into them, never into the caller's.
+    arr = np.array(value, dtype=np.float64, ndmin=1)
     if arr.ndim != 1:
         raise ValueError(f"vehicle parameter {name!r} must be a scalar or a 1-D array, got shape {arr.shape}")
     if n is not None and arr.shape[0] == 1 and n != 1:
@@ -194,13 +195,31 @@ class ParameterDistribution:
     source: str
 
     def sample(self, n: int, rng: np.random.Generator) -> Vehicles:
-        """``n`` vehicles drawn from this set. d is drawn first, then r, L and m in that order."""
+        """``n`` vehicles drawn from this set: d first, then r, L and m within their bounds at
+        that d (one draw of four uniform fractions per vehicle)."""
         if not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"number of vehicles n = {n!r} must be an integer >= 1")
-        d = rng.uniform(self.d_range[0], self.d_range[1], n)
-        r = rng.uniform(self.r.low(d), self.r.high(d))
-        L = rng.uniform(self.L.low(d), self.L.high(d))
-        m = rng.uniform(self.m.low(d), self.m.high(d))
+        return self.from_fractions(rng.uniform(0.0, 1.0, (n, 4)))
+
+    def from_fractions(self, fractions: np.ndarray, **overrides) -> Vehicles:
+        """Vehicles at the given positions ``fractions`` ``(N, 4)`` in [0, 1] of the (d, r, L, m)
+        ranges, d first. A parameter given in ``overrides`` (``d``, ``r``, ``L`` or ``m``) replaces
+        the drawn one, and the bounds of the later parameters follow an overridden d."""
+        u = np.atleast_2d(fractions)
+        unknown = set(overrides) - {"d", "r", "L", "m"}
+        if unknown:
+            raise ValueError(f"unknown vehicle parameter(s) {sorted(unknown)}; allowed: d, r, L, m")
+
+        def pick(name, lo, hi, column):
+            value = overrides.get(name)
+            if value is None:
+                return lo + (hi - lo) * u[:, column]
+            return np.broadcast_to(np.asarray(value, dtype=np.float64), (u.shape[0],))
+
+        d = pick("d", self.d_range[0], self.d_range[1], 0)
+        r = pick("r", self.r.low(d), self.r.high(d), 1)
+        L = pick("L", self.L.low(d), self.L.high(d), 2)
+        m = pick("m", self.m.low(d), self.m.high(d), 3)
         return Vehicles(d, r, L, m)
 
     def contains(self, d, m) -> np.ndarray:

@@ -1,0 +1,119 @@
+"""The 12-value observation of SPEC.md section 3 and the per-step quantities the tasks score.
+
+Observation layout (float32), named indices below:
+
+=====  ===========  ======  ==================================================
+index  name         unit    meaning
+=====  ===========  ======  ==================================================
+0-2    e_x/e_y/e_z  m       position minus target, world axes
+3      e_psi        rad     wrap(yaw - target yaw), in [-pi, pi)
+4      phi          rad     roll
+5      theta        rad     pitch
+6-8    u/v/w        m/s     body-frame velocity
+9-11   p/q/r        rad/s   body angular rates
+=====  ===========  ======  ==================================================
+
+One numba kernel computes it from the simulator state together with the norms the reward and
+the termination need, so an environment step costs one pass over the batch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+E_X, E_Y, E_Z, E_PSI, PHI, THETA, U, V, W, P, Q, R = range(12)
+E_POS = slice(E_X, E_Z + 1)
+ATTITUDE = slice(PHI, THETA + 1)
+BODY_VEL = slice(U, W + 1)
+BODY_RATES = slice(P, R + 1)
+OBS_SIZE = 12
+OBS_NAMES = ("e_x", "e_y", "e_z", "e_psi", "phi", "theta", "u", "v", "w", "p", "q", "r")
+
+
+@numba.njit(cache=True, inline="always")
+def wrap_angle(a):
+    """Wrap an angle (rad) to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@numba.njit(cache=True)
+def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_abs, tilt_cos, max_abs_pos):
+    for i in range(state.shape[0]):
+        px, py, pz = state[i, 0], state[i, 1], state[i, 2]
+        vx, vy, vz = state[i, 3], state[i, 4], state[i, 5]
+        w, x, y, z = state[i, 6], state[i, 7], state[i, 8], state[i, 9]
+        roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        sinp = 2.0 * (w * y - z * x)
+        sinp = min(1.0, max(-1.0, sinp))
+        pitch = math.asin(sinp)
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        # Body velocity = R^T v, with R the body -> world rotation of q.
+        r00 = 1.0 - 2.0 * (y * y + z * z)
+        r01 = 2.0 * (x * y - w * z)
+        r02 = 2.0 * (x * z + w * y)
+        r10 = 2.0 * (x * y + w * z)
+        r11 = 1.0 - 2.0 * (x * x + z * z)
+        r12 = 2.0 * (y * z - w * x)
+        r20 = 2.0 * (x * z - w * y)
+        r21 = 2.0 * (y * z + w * x)
+        r22 = 1.0 - 2.0 * (x * x + y * y)
+        ex = px - target_pos[i, 0]
+        ey = py - target_pos[i, 1]
+        ez = pz - target_pos[i, 2]
+        epsi = wrap_angle(yaw - target_yaw[i])
+        obs[i, 0] = ex
+        obs[i, 1] = ey
+        obs[i, 2] = ez
+        obs[i, 3] = epsi
+        obs[i, 4] = roll
+        obs[i, 5] = pitch
+        obs[i, 6] = r00 * vx + r10 * vy + r20 * vz
+        obs[i, 7] = r01 * vx + r11 * vy + r21 * vz
+        obs[i, 8] = r02 * vx + r12 * vy + r22 * vz
+        obs[i, 9] = state[i, 10]
+        obs[i, 10] = state[i, 11]
+        obs[i, 11] = state[i, 12]
+        err_norm[i] = math.sqrt(ex * ex + ey * ey + ez * ez)
+        tilt_norm[i] = math.sqrt(roll * roll + pitch * pitch)
+        yaw_err_abs[i] = abs(epsi)
+        tilt_cos[i] = r22
+        max_abs_pos[i] = max(abs(px), abs(py), abs(pz))
+
+
+class Measurement:
+    """The true (noise-free) observation of a batch and the norms derived from it, refreshed in
+    place by :meth:`update`. Float64; the environment casts what it returns to float32."""
+
+    __slots__ = ("obs", "error_norm", "tilt_norm", "yaw_error_abs", "tilt_cos", "max_abs_position")
+
+    def __init__(self, n: int):
+        self.obs = np.zeros((n, OBS_SIZE))
+        self.error_norm = np.zeros(n)
+        """``|e_pos|`` (m)."""
+        self.tilt_norm = np.zeros(n)
+        """``|(phi, theta)|`` (rad)."""
+        self.yaw_error_abs = np.zeros(n)
+        """``|e_psi|`` (rad)."""
+        self.tilt_cos = np.zeros(n)
+        """Cosine of the tilt of body z from world z; < 0 past 90 degrees."""
+        self.max_abs_position = np.zeros(n)
+        """``max(|x|, |y|, |z|)`` (m), for the box bounds."""
+
+    def update(self, state: np.ndarray, target_pos: np.ndarray, target_yaw: np.ndarray) -> None:
+        _observe(
+            state, target_pos, target_yaw, self.obs, self.error_norm, self.tilt_norm,
+            self.yaw_error_abs, self.tilt_cos, self.max_abs_position,
+        )
+
+
+def clip_target_error(obs: np.ndarray, max_norm: float) -> np.ndarray:
+    """Scale the position error ``obs[:, E_POS]`` to length ``max_norm`` where it is longer
+    (in place; returns ``obs``) [paper 4.2: learned controllers see the target at most 1 m away]."""
+    e = obs[:, E_POS]
+    norm = np.linalg.norm(e, axis=1)
+    scale = np.where(norm > max_norm, max_norm / np.maximum(norm, 1e-12), 1.0)
+    obs[:, E_POS] = e * scale[:, None]
+    return obs
