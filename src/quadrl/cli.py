@@ -1,1 +1,103 @@
-def main(): pass
+"""The ``quadrl`` command. Each subcommand parses its arguments and calls one plain function."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from quadrl import __version__
+
+
+def _summary_table(summary: dict) -> str:
+    def fmt(mean, std=None, digits=3):
+        if mean is None or mean != mean:
+            return "-"
+        return f"{mean:.{digits}f}" + ("" if std is None or std != std else f" ({std:.{digits}f})")
+
+    lines = [
+        f"controller          {summary['controller']}",
+        f"task                {summary['task']} ({'with' if summary['disturbances'] else 'no'} disturbances, vehicles: {summary['vehicles']})",
+        f"tests               {summary['tests']}",
+        f"successes           {summary['successes']}",
+        f"success rate        {summary['success_rate']:.1%}",
+        "failures            " + ", ".join(f"{k} {v}" for k, v in summary["failures"].items()),
+    ]
+    if summary["task"] == "waypoint":
+        lines += [
+            f"settling time (s)   {fmt(summary['settling_time_mean'], summary['settling_time_std'], 2)}",
+            f"horizontal err (m)  {fmt(summary['horizontal_error_mean'], summary['horizontal_error_std'])}",
+            f"vertical err (m)    {fmt(summary['vertical_error_mean'], summary['vertical_error_std'])}",
+        ]
+    else:
+        ci = summary["completion_time_ci95"]
+        lines.append(f"completion (s)      {fmt(summary['completion_time_mean'])}" + ("" if ci != ci else f" +- {ci:.3f} (95% CI)"))
+    return "\n".join(lines)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from quadrl import controllers
+    from quadrl.eval.protocol import EvaluationConfig, evaluate
+    from quadrl.io import write_csv, write_json, write_npz
+
+    config = EvaluationConfig(
+        task=args.task, disturbances=args.disturbances, successes=args.successes, max_tests=args.max_tests,
+        batch_size=args.batch_size, seed=args.seed, vehicles=args.vehicles, record_trajectories=args.trajectories,
+    )
+    controller = controllers.load(args.controller)
+    result = evaluate(controller, config, progress=not args.quiet)
+    out = Path(args.out) if args.out else Path("results") / "evaluate" / f"{args.controller}-{args.task}{'-disturbed' if config.with_disturbances else ''}"
+    write_csv(out / "tests.csv", result.rows)
+    write_json(out / "summary.json", result.summary)
+    if args.trajectories:
+        write_npz(
+            out / "trajectories.npz",
+            **{f"{key}_{t['test']}": t[key] for t in result.trajectories for key in ("position", "euler", "error")},
+        )
+    print(_summary_table(result.summary))
+    print(f"wrote {out}/tests.csv and {out}/summary.json")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="quadrl",
+        description="Robust, parameter-agnostic low-level quadrotor control (simulator, tasks, SAC and PID baselines).",
+    )
+    parser.add_argument("--version", action="version", version=f"quadrl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    from quadrl import controllers
+
+    ev = sub.add_parser("evaluate", help="score a controller on a task with the paper's protocol (SPEC 8)")
+    ev.add_argument("--controller", required=True, choices=controllers.available(), help="controller name")
+    ev.add_argument("--task", required=True, choices=("waypoint", "payload"))
+    ev.add_argument("--disturbances", action=argparse.BooleanOptionalAction, default=None,
+                    help="sensor noise and motor delay (default: off for waypoint, on for payload, as the paper)")
+    ev.add_argument("--successes", type=int, default=100, help="stop after this many successes (default 100)")
+    ev.add_argument("--max-tests", type=int, default=1000, help="cap on the number of tests (default 1000)")
+    ev.add_argument("--batch-size", type=int, default=128, help="vehicles flown in parallel (does not change results)")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--vehicles", default=None, help="vehicle set (default: the task's experiment set)")
+    ev.add_argument("--trajectories", action="store_true", help="also write every flight's trajectory (npz)")
+    ev.add_argument("--out", default=None, help="output folder (default results/evaluate/CONTROLLER-TASK)")
+    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    ev.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return args.func(args)
+    except ValueError as err:
+        print(f"quadrl {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Experiments: the protocol, metrics, maps, figures and the report."""

@@ -1,0 +1,203 @@
+"""The experiment protocol of SPEC.md section 8: test freshly sampled vehicles until a target
+number of successes, all vehicles of a batch flown in parallel, one row per test.
+
+Test ``k`` of a run with seed ``s`` is seeded from ``(s, k)`` alone, and the run stops at the
+test that brings the target-th success, so the result does not depend on the batch size.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from quadrl.controllers.base import Controller, Targets
+from quadrl.envs.core import Failure
+from quadrl.envs.gym_envs import PayloadCourseVectorEnv, WaypointVectorEnv
+from quadrl.envs.tasks import Phase
+from quadrl.eval.metrics import final_errors, mean_ci95, mean_std, settling_time
+from quadrl.sim import state as st
+
+TASKS = ("waypoint", "payload")
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """One experiment: a task, its disturbances and the protocol's budget."""
+
+    task: str = "waypoint"
+    """``waypoint`` (the waypoint experiment, 40 Hz, 500 steps) or ``payload`` (the course)."""
+    disturbances: bool | None = None
+    """Sensor noise and motor delay; None: the paper's choice (off for waypoint, on for payload)."""
+    successes: int = 100
+    """Stop after this many successes [paper 5]."""
+    max_tests: int = 1000
+    """... or after this many tests, whichever comes first [chosen]."""
+    batch_size: int = 128
+    """Vehicles flown in parallel (does not change the result)."""
+    seed: int = 0
+    vehicles: str | None = None
+    """Vehicle set; None: the task's experiment set (SPEC 2)."""
+    record_trajectories: bool = False
+
+    def __post_init__(self):
+        if self.task not in TASKS:
+            raise ValueError(f"task = {self.task!r} is unknown; choose one of {TASKS}")
+        for name, lo in (("successes", 1), ("max_tests", 1), ("batch_size", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < lo:
+                raise ValueError(f"{name} = {value!r} must be an integer >= {lo}")
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed = {self.seed!r} must be a non-negative integer")
+
+    @property
+    def with_disturbances(self) -> bool:
+        return self.task == "payload" if self.disturbances is None else bool(self.disturbances)
+
+
+@dataclass
+class EvaluationResult:
+    controller: str
+    config: EvaluationConfig
+    rows: list[dict]
+    summary: dict
+    trajectories: list[dict] = field(default_factory=list)
+
+
+def test_seed(seed: int, k: int) -> int:
+    """Seed of test ``k`` of a run seeded ``seed``."""
+    return int(np.random.SeedSequence([seed, k]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def make_vector_env(config: EvaluationConfig, n: int):
+    if config.task == "waypoint":
+        return WaypointVectorEnv(n, mode="experiment", vehicles=config.vehicles, disturbances=config.with_disturbances)
+    return PayloadCourseVectorEnv(n, vehicles=config.vehicles or "payload-experiment", disturbances=config.with_disturbances)
+
+
+def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int, n: int) -> tuple[list[dict], list[dict]]:
+    """Fly tests ``first_test .. first_test + n - 1`` together; one row (and, when asked, one
+    trajectory) per test."""
+    env = make_vector_env(config, n)
+    core = env.core
+    seeds = [test_seed(config.seed, first_test + k) for k in range(n)]
+    obs, info = env.reset(seed=seeds)
+    controller.reset(n, core.dt)
+    vehicles = [core.vehicles.as_dict(i) for i in range(n)]
+    previous_target = np.full((n, 3), np.nan)
+    positions = [core.sim.state[:, st.POS].copy()]
+    eulers = [st.quaternion_to_euler(core.sim.state[:, st.QUAT])]
+    speeds = [np.linalg.norm(core.sim.state[:, st.VEL], axis=1)]
+    errors = [core.measurement.obs[:, 0:3].copy()]
+    active = np.ones(n, dtype=bool)
+    outcome = {
+        "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8), "steps": np.zeros(n, np.int64),
+        "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
+    }
+    while active.any():
+        target = info["target"]
+        changed = np.any(target != previous_target, axis=1)
+        previous_target = target
+        action = controller.act(obs, Targets(target, core.target_yaw.copy(), changed))
+        obs, _, terminated, truncated, info = env.step(action)
+        state = core.sim.state
+        positions.append(state[:, st.POS].copy())
+        eulers.append(st.quaternion_to_euler(state[:, st.QUAT]))
+        speeds.append(np.linalg.norm(state[:, st.VEL], axis=1))
+        errors.append(core.measurement.obs[:, 0:3].copy())
+        done = active & (terminated | truncated)
+        outcome["success"][done] = info["is_success"][done]
+        outcome["failure"][done] = info["failure"][done]
+        outcome["steps"][done] = core.steps[done]
+        if "waypoints_reached" in info:
+            outcome["waypoints_reached"][done] = info["waypoints_reached"][done]
+            outcome["completion_time"][done] = info["completion_time"][done]
+        active &= ~done
+    positions, eulers, speeds, errors = (np.stack(a) for a in (positions, eulers, speeds, errors))
+    rows, trajectories = [], []
+    dt = core.dt
+    for i in range(n):
+        steps = int(outcome["steps"][i])
+        success = bool(outcome["success"][i])
+        row = {
+            "test": first_test + i, "seed": seeds[i], **vehicles[i], "success": success,
+            "failure": Failure(int(outcome["failure"][i])).label or "", "duration": steps * dt,
+            "settling_time": math.nan, "horizontal_error": math.nan, "vertical_error": math.nan,
+            "waypoints_reached": int(outcome["waypoints_reached"][i]) if config.task == "payload" else math.nan,
+            "completion_time": float(outcome["completion_time"][i]) if config.task == "payload" else math.nan,
+        }
+        if config.task == "waypoint" and success:
+            row["settling_time"] = settling_time(speeds[: steps + 1, i], dt)
+            row["horizontal_error"], row["vertical_error"] = final_errors(errors[1 : steps + 1, i], dt)
+        rows.append(row)
+        if config.record_trajectories:
+            trajectories.append({
+                "test": first_test + i, "success": success, "dt": dt,
+                "position": positions[: steps + 1, i], "euler": eulers[: steps + 1, i], "error": errors[: steps + 1, i],
+            })
+    return rows, trajectories
+
+
+def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig(), *, progress: bool = True) -> EvaluationResult:
+    """Run the protocol: batches of ``config.batch_size`` tests until ``config.successes``
+    successes or ``config.max_tests`` tests."""
+    started = time.perf_counter()
+    rows: list[dict] = []
+    trajectories: list[dict] = []
+    successes = 0
+    bar = tqdm(total=config.successes, desc=f"{controller.name} {config.task}", unit="success", disable=not progress, leave=False)
+    with bar:
+        while successes < config.successes and len(rows) < config.max_tests:
+            n = min(config.batch_size, config.max_tests - len(rows))
+            batch_rows, batch_traj = fly_batch(controller, config, len(rows), n)
+            for k, row in enumerate(batch_rows):
+                rows.append(row)
+                if config.record_trajectories:
+                    trajectories.append(batch_traj[k])
+                successes += row["success"]
+                if successes >= config.successes:
+                    break
+            bar.n = min(successes, config.successes)
+            bar.set_postfix(tests=len(rows), rate=f"{successes / len(rows):.1%}")
+            bar.refresh()
+    summary = summarize(controller.name, config, rows)
+    summary["wall_time_s"] = time.perf_counter() - started
+    return EvaluationResult(controller.name, config, rows, summary, trajectories)
+
+
+def summarize(controller: str, config: EvaluationConfig, rows: list[dict]) -> dict:
+    """The summary of SPEC 8 over per-test rows."""
+    ok = [r for r in rows if r["success"]]
+    tests = len(rows)
+    failures = {f.label: sum(r["failure"] == f.label for r in rows) for f in Failure if f is not Failure.NONE}
+    settle = mean_std([r["settling_time"] for r in ok])
+    horizontal = mean_std([r["horizontal_error"] for r in ok])
+    vertical = mean_std([r["vertical_error"] for r in ok])
+    completion_mean, completion_ci = mean_ci95([r["completion_time"] for r in ok])
+    completion_std = mean_std([r["completion_time"] for r in ok])[1]
+    return {
+        "controller": controller,
+        "task": config.task,
+        "disturbances": config.with_disturbances,
+        "seed": config.seed,
+        "vehicles": config.vehicles or ("waypoint-experiment" if config.task == "waypoint" else "payload-experiment"),
+        "target_successes": config.successes,
+        "max_tests": config.max_tests,
+        "tests": tests,
+        "successes": len(ok),
+        "success_rate": len(ok) / tests if tests else float("nan"),
+        "failures": failures,
+        "settling_time_mean": settle[0],
+        "settling_time_std": settle[1],
+        "horizontal_error_mean": horizontal[0],
+        "horizontal_error_std": horizontal[1],
+        "vertical_error_mean": vertical[0],
+        "vertical_error_std": vertical[1],
+        "completion_time_mean": completion_mean,
+        "completion_time_std": completion_std,
+        "completion_time_ci95": completion_ci,
+        "config": asdict(config),
+    }
