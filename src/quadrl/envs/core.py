@@ -70,8 +70,12 @@ class Task(Protocol):
     def on_reset(self, core: "QuadrotorCore", index: np.ndarray) -> None:
         """Set the targets (and any task state) of the vehicles at ``index``."""
 
+    time_up_is_failure: bool
+    """Whether running out of time fails the episode (payload course) or ends it as planned
+    (the waypoint task's time limit)."""
+
     def after_step(self, core: "QuadrotorCore", crashed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Task end conditions after a step: ``(succeeded, timed_out)`` masks. May change targets
+        """Task end conditions after a step: ``(succeeded, time_up)`` masks. May change targets
         and vehicle parameters; the core re-measures afterwards."""
 
     def observe(self, obs: np.ndarray) -> np.ndarray:
@@ -196,14 +200,17 @@ class QuadrotorCore:
         reward = -(w_pos * m.error_norm + w_tilt * m.tilt_norm + w_yaw * m.yaw_error_abs)
         reward[crashed] = CRASH_REWARD
 
-        succeeded, timed_out = self.task.after_step(self, crashed)
+        targets_before = self.target_position.copy()
+        succeeded, time_up = self.task.after_step(self, crashed)
         self.failure[:] = Failure.NONE
-        self.failure[timed_out & ~crashed & ~succeeded] = Failure.TIMEOUT
+        if self.task.time_up_is_failure:
+            self.failure[time_up & ~crashed & ~succeeded] = Failure.TIMEOUT
         self.failure[tilted] = Failure.TILT
         self.failure[out_of_bounds] = Failure.OUT_OF_BOUNDS
         terminated = crashed | succeeded
-        truncated = timed_out & ~terminated
-        m.update(self.sim.state, self.target_position, self.target_yaw)
+        truncated = time_up & ~terminated
+        if not np.array_equal(targets_before, self.target_position):
+            m.update(self.sim.state, self.target_position, self.target_yaw)
         return reward, terminated, truncated
 
     # ----------------------------------------------------------------------------- observe

@@ -171,7 +171,8 @@ _WAYPOINT_DOC = """Waypoint guidance [paper 4.1; SPEC 3-4]: fly to the origin wi
     =====  ========  ======  ==============================================
 
     **Action** (4 float32 in [-1, 1]): normalized motor speeds, ``Omega_i = 5323 (1 + a_i)``
-    RPM; motor 1 on +x, 2 on +y, 3 on -x, 4 on -y. Out-of-range values are clipped (motor
+    RPM; motor 1 on +y (left), 2 on -x (rear), 3 on -y (right), 4 on +x (front), the layout
+    of SPEC 1's torques and allocation matrix. Out-of-range values are clipped (motor
     saturation); NaN or a wrong shape raises ``ValueError``.
 
     **Reward**: ``-1.0 |e_pos| - 0.1 |(phi, theta)| - 0.5 |e_psi|`` after each step, or -80 on

@@ -36,6 +36,7 @@ class WaypointTask:
     the box until the time limit [paper 4.1.1, SPEC 4]."""
 
     name = "waypoint"
+    time_up_is_failure = False
     START_RADIUS_M = 1.0  # [paper 4.1.1]
 
     def __init__(self, max_steps: int):
@@ -87,6 +88,7 @@ class PayloadCourseTask:
     """
 
     name = "payload"
+    time_up_is_failure = True
     PICKUP = np.array([-0.8, -0.3, -0.5])  # [paper 4.2]
     DROP = np.array([0.8, 0.3, 0.5])  # [paper 4.2]
     SPAWN_CUBE_SIDE_M = 0.5  # [paper 4.2]

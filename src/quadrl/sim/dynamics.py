@@ -64,40 +64,40 @@ def _derivative(s, out, accel_per_thrust, tx, ty, tz, ixx, iyy, izz):
     out[12] = (tz - (iyy - ixx) * wx * wy) / izz
 
 
+@numba.njit(cache=True, inline="always")
+def _advance_vehicle(state, i, rpm, mass, arm, k_T, inertia, h, n_substeps, y, tmp, k1, k2, k3, k4):
+    """RK4 over ``n_substeps`` substeps of length ``h`` for vehicle ``i``, in place."""
+    thrust, tx, ty, tz = rotor_wrench(k_T[i], arm[i], rpm[i, 0], rpm[i, 1], rpm[i, 2], rpm[i, 3])
+    a = thrust / mass[i]
+    ixx, iyy, izz = inertia[i, 0], inertia[i, 1], inertia[i, 2]
+    for j in range(13):
+        y[j] = state[i, j]
+    for _ in range(n_substeps):
+        _derivative(y, k1, a, tx, ty, tz, ixx, iyy, izz)
+        for j in range(13):
+            tmp[j] = y[j] + 0.5 * h * k1[j]
+        _derivative(tmp, k2, a, tx, ty, tz, ixx, iyy, izz)
+        for j in range(13):
+            tmp[j] = y[j] + 0.5 * h * k2[j]
+        _derivative(tmp, k3, a, tx, ty, tz, ixx, iyy, izz)
+        for j in range(13):
+            tmp[j] = y[j] + h * k3[j]
+        _derivative(tmp, k4, a, tx, ty, tz, ixx, iyy, izz)
+        for j in range(13):
+            y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        norm = np.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+        for j in range(6, 10):
+            y[j] /= norm
+    for j in range(13):
+        state[i, j] = y[j]
+
+
 @numba.njit(cache=True)
 def _integrate(state, rpm, mass, arm, k_T, inertia, dt, n_substeps):
-    n = state.shape[0]
     h = dt / n_substeps
-    y = np.empty(13)
-    tmp = np.empty(13)
-    k1 = np.empty(13)
-    k2 = np.empty(13)
-    k3 = np.empty(13)
-    k4 = np.empty(13)
-    for i in range(n):
-        thrust, tx, ty, tz = rotor_wrench(k_T[i], arm[i], rpm[i, 0], rpm[i, 1], rpm[i, 2], rpm[i, 3])
-        a = thrust / mass[i]
-        ixx, iyy, izz = inertia[i, 0], inertia[i, 1], inertia[i, 2]
-        for j in range(13):
-            y[j] = state[i, j]
-        for _ in range(n_substeps):
-            _derivative(y, k1, a, tx, ty, tz, ixx, iyy, izz)
-            for j in range(13):
-                tmp[j] = y[j] + 0.5 * h * k1[j]
-            _derivative(tmp, k2, a, tx, ty, tz, ixx, iyy, izz)
-            for j in range(13):
-                tmp[j] = y[j] + 0.5 * h * k2[j]
-            _derivative(tmp, k3, a, tx, ty, tz, ixx, iyy, izz)
-            for j in range(13):
-                tmp[j] = y[j] + h * k3[j]
-            _derivative(tmp, k4, a, tx, ty, tz, ixx, iyy, izz)
-            for j in range(13):
-                y[j] += h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-            norm = np.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
-            for j in range(6, 10):
-                y[j] /= norm
-        for j in range(13):
-            state[i, j] = y[j]
+    work = np.empty((6, 13))
+    for i in range(state.shape[0]):
+        _advance_vehicle(state, i, rpm, mass, arm, k_T, inertia, h, n_substeps, work[0], work[1], work[2], work[3], work[4], work[5])
 
 
 def integrate(state: np.ndarray, rpm: np.ndarray, vehicles, dt: float, n_substeps: int) -> None:

@@ -19,9 +19,11 @@ from quadrl.sim.dynamics import integrate
 from quadrl.sim.motors import saturate_rpm
 from quadrl.sim.vehicle import Vehicles
 
-DEFAULT_SUBSTEP_S = 1.0 / 200.0
-"""Longest RK4 substep (s) [chosen by the convergence test against the reference integrator:
-docs/integrator.md; 5 substeps per 40 Hz control step, 10 per 20 Hz step]."""
+DEFAULT_SUBSTEP_S = 1.0 / 120.0
+"""Longest RK4 substep (s) [chosen by the convergence test against the reference integrator,
+docs/integrator.md: the largest substep whose error stays within a few nanometres of the tightly
+toleranced reference, also under aggressive commands; 3 substeps per 40 Hz control step, 6 per
+20 Hz step]."""
 
 
 def substeps_for(control_dt: float, max_substep: float = DEFAULT_SUBSTEP_S) -> int:

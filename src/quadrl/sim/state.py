@@ -71,6 +71,22 @@ def euler_to_matrix(euler: np.ndarray) -> np.ndarray:
     return quaternion_to_matrix(euler_to_quaternion(euler))
 
 
+def rotate_body_to_world(euler: np.ndarray, vectors: np.ndarray) -> np.ndarray:
+    """``R(roll, pitch, yaw) @ v`` for ``(N, 3)`` Euler angles and body vectors, with the ZYX
+    matrix written out (the PIDs call this every step; it skips building quaternions)."""
+    cr, cp, cy = np.cos(euler[:, 0]), np.cos(euler[:, 1]), np.cos(euler[:, 2])
+    sr, sp, sy = np.sin(euler[:, 0]), np.sin(euler[:, 1]), np.sin(euler[:, 2])
+    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
+    return np.stack(
+        [
+            cy * cp * x + (cy * sp * sr - sy * cr) * y + (cy * sp * cr + sy * sr) * z,
+            sy * cp * x + (sy * sp * sr + cy * cr) * y + (sy * sp * cr - cy * sr) * z,
+            -sp * x + cp * sr * y + cp * cr * z,
+        ],
+        axis=1,
+    )
+
+
 def body_velocity(state: np.ndarray) -> np.ndarray:
     """Body-frame velocity ``(u, v, w)`` (m/s), ``(N, 3)``: ``R^T v_world``."""
     rot = quaternion_to_matrix(state[..., QUAT])

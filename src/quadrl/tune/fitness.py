@@ -1,0 +1,173 @@
+"""The two fitness functions of the paper's PID tuning [paper 4.1.1, SPEC 6], each scoring a
+whole population on the same fixed vehicles in one batched simulation.
+
+Row ``c * V + v`` of the batch is candidate ``c`` flying vehicle ``v``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadrl.controllers.base import Targets
+from quadrl.controllers.gains import GAIN_NAMES, PIDGains
+from quadrl.controllers.pose_pid import PosePID, VelocityPID
+from quadrl.envs.core import CRASH_REWARD, REWARD_WEIGHTS, CoreConfig, QuadrotorCore
+from quadrl.envs.observation import PHI, Q, R, THETA, Measurement
+from quadrl.envs.tasks import WaypointTask, spawn_attitude
+from quadrl.sim.motors import normalized_to_rpm
+from quadrl.sim.simulator import Simulator
+from quadrl.sim.state import VEL
+from quadrl.sim.vehicle import Vehicles, sample_vehicles
+
+CONTROL_HZ = 40.0  # [paper 4.1.2] experiments and tuning run at 40 Hz
+POSE_STEPS = 500  # [SPEC 6] 12.5 s
+CRASH_SCORE = -CRASH_REWARD  # [paper 4.1.1] a crash scores 80
+EVALUATION_SET_SEED = 20210529
+"""Seed of the 100 evaluation vehicles and their starts [chosen], drawn once and reused for
+every candidate of every iteration."""
+
+PULSE_S = 5.0  # [paper 4.1.1] each velocity setpoint pulse lasts 5 s
+SOFT_CLIP = 200.0  # [paper Eq. cmaes_softclip]
+
+
+@dataclass(frozen=True)
+class EvaluationSet:
+    """The fixed vehicles and starts every candidate is scored on."""
+
+    vehicles: Vehicles
+    start_position: np.ndarray  # (V, 3)
+    start_euler: np.ndarray  # (V, 3)
+
+    def __len__(self) -> int:
+        return len(self.vehicles)
+
+
+def evaluation_set(n_vehicles: int = 100, seed: int = EVALUATION_SET_SEED) -> EvaluationSet:
+    """``n_vehicles`` training-set vehicles; starts 1 m from the origin in a random direction,
+    attitude as in the tasks [SPEC 6]."""
+    rng = np.random.default_rng(seed)
+    vehicles = sample_vehicles("training", n_vehicles, rng)
+    direction = rng.normal(size=(n_vehicles, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    euler = np.stack([spawn_attitude(rng) for _ in range(n_vehicles)])
+    return EvaluationSet(vehicles, direction * 1.0, euler)
+
+
+def _tile(eval_set: EvaluationSet, candidates: int) -> Vehicles:
+    v = eval_set.vehicles
+    return Vehicles(*(np.tile(getattr(v, k), candidates) for k in ("d", "r", "L", "m")))
+
+
+def population_gains(controller: str, values: np.ndarray, n_vehicles: int) -> PIDGains:
+    """Gains of ``C`` candidates (rows of ``values``, the search-vector order) repeated for each
+    of ``n_vehicles`` vehicles: per-row arrays of length ``C * n_vehicles``."""
+    values = np.atleast_2d(values)
+    per_row = np.repeat(values, n_vehicles, axis=0)
+    gains = {name: per_row[:, k] for k, name in enumerate(GAIN_NAMES)}
+    trajectory = {"T_e": per_row[:, 12], "r_t": per_row[:, 13]} if controller == "pose-pid" else {}
+    return PIDGains(controller, gains, trajectory)
+
+
+_CORES: dict[int, QuadrotorCore] = {}
+
+
+def _pose_core(n: int) -> QuadrotorCore:
+    """A waypoint-task core for ``n`` vehicles, built once per size and reused: every reset
+    fixes the vehicles and starts, so nothing carries over between candidates."""
+    if n not in _CORES:
+        core = QuadrotorCore(WaypointTask(POSE_STEPS), n, CoreConfig(CONTROL_HZ, "training", False))
+        for i in range(n):
+            core.seed(i, i)
+        _CORES.clear()
+        _CORES[n] = core
+    return _CORES[n]
+
+
+def pose_scores(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
+    """Per candidate and vehicle ``(C, V)``: mean over 500 steps of ``|e_pos| + 0.1 |(phi,
+    theta)| + 0.5 |e_psi|`` flying to the origin, or 80 if the vehicle leaves the box or tilts
+    past 90 degrees [SPEC 6]."""
+    values = np.atleast_2d(values)
+    c, v = values.shape[0], len(eval_set)
+    n = c * v
+    core = _pose_core(n)
+    tiled = _tile(eval_set, c)
+    core.reset(
+        np.arange(n),
+        {"vehicle": {k: getattr(tiled, k) for k in ("d", "r", "L", "m")},
+         "position": np.tile(eval_set.start_position, (c, 1)), "euler": np.tile(eval_set.start_euler, (c, 1))},
+    )
+    controller = PosePID(population_gains("pose-pid", values, v))
+    controller.reset(n, core.dt)
+    zeros3, zeros = np.zeros((n, 3)), np.zeros(n)
+    targets = Targets(zeros3, zeros, np.ones(n, dtype=bool))
+    no_change = Targets(zeros3, zeros, np.zeros(n, dtype=bool))
+    total = np.zeros(n)
+    crashed = np.zeros(n, dtype=bool)
+    w_pos, w_tilt, w_yaw = REWARD_WEIGHTS
+    for step in range(POSE_STEPS):
+        action = controller.act(core.observe(), targets if step == 0 else no_change)
+        reward, terminated, _ = core.step(action)
+        crashed |= terminated
+        total += np.where(crashed, 0.0, -reward)
+    scores = np.where(crashed, CRASH_SCORE, total / POSE_STEPS)
+    return scores.reshape(c, v)
+
+
+def velocity_schedule(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Setpoints per step: 5 s pulses of v_x, v_y, v_z = 1 m/s and yaw rate 1 rad/s, one at a
+    time, then the same four at -1 (40 s) [paper 4.1.1]. Returns ``(velocity (T, 3),
+    yaw_rate (T,))``."""
+    per_pulse = int(round(PULSE_S / dt))
+    sp = np.zeros((8 * per_pulse, 4))
+    for k in range(8):
+        sp[k * per_pulse : (k + 1) * per_pulse, k % 4] = 1.0 if k < 4 else -1.0
+    return sp[:, :3], sp[:, 3]
+
+
+def soft_clip(e: np.ndarray) -> np.ndarray:
+    """``e`` up to 200, then ``200 + sqrt(e - 200)`` [paper Eq. cmaes_softclip]."""
+    e = np.asarray(e, dtype=np.float64)
+    return np.where(e <= SOFT_CLIP, e, SOFT_CLIP + np.sqrt(np.maximum(e - SOFT_CLIP, 0.0)))
+
+
+def velocity_errors(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
+    """Per candidate and vehicle ``(C, V)``: time integral (s-weighted sum) of
+    ``|v_x - sp| + |v_y - sp| + |v_z - sp| + |psi_dot - sp|`` over the pulse schedule, from
+    hover at the origin, before the soft clip. No box: the pulses carry the vehicle 5 m."""
+    values = np.atleast_2d(values)
+    c, v = values.shape[0], len(eval_set)
+    n = c * v
+    sim = Simulator(_tile(eval_set, c), 1.0 / CONTROL_HZ)
+    sim.reset(position=np.zeros((n, 3)))
+    dt = sim.control_dt
+    measurement = Measurement(n)
+    zeros3, zeros = np.zeros((n, 3)), np.zeros(n)
+    targets = Targets(zeros3, zeros, np.zeros(n, dtype=bool))
+    controller = VelocityPID(population_gains("velocity-pid", values, v))
+    controller.reset(n, dt)
+    velocity_sp, yaw_rate_sp = velocity_schedule(dt)
+    error = np.zeros(n)
+    measurement.update(sim.state, zeros3, zeros)
+    for k in range(velocity_sp.shape[0]):
+        action = controller.track(measurement.obs, np.broadcast_to(velocity_sp[k], (n, 3)), np.full(n, yaw_rate_sp[k]), targets)
+        state = sim.step(normalized_to_rpm(action))
+        measurement.update(state, zeros3, zeros)
+        obs = measurement.obs
+        # Euler yaw rate from the body rates: psi_dot = (q sin(phi) + r cos(phi)) / cos(theta).
+        yaw_rate = (obs[:, Q] * np.sin(obs[:, PHI]) + obs[:, R] * np.cos(obs[:, PHI])) / np.maximum(np.cos(obs[:, THETA]), 1e-6)
+        error += dt * (np.abs(state[:, VEL] - velocity_sp[k]).sum(axis=1) + np.abs(yaw_rate - yaw_rate_sp[k]))
+    error = np.where(np.isfinite(error), error, np.inf)
+    return error.reshape(c, v)
+
+
+def pose_fitness(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
+    """Fitness of each candidate: mean pose score over the vehicles (minimized)."""
+    return pose_scores(values, eval_set).mean(axis=1)
+
+
+def velocity_fitness(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
+    """Fitness of each candidate: mean soft-clipped velocity error over the vehicles (minimized)."""
+    return soft_clip(velocity_errors(values, eval_set)).mean(axis=1)
