@@ -43,8 +43,14 @@ def test_rotor_wrench_geometry():
 
 
 def test_substeps_for():
-    assert substeps_for(1 / 40) == 5
-    assert substeps_for(1 / 20) == 10
+    # The default is whatever the convergence test chose; the rule is "ceil(dt / max_substep)".
+    n = substeps_for(1 / 40)  # the fewest substeps no longer than the default
+    assert (1 / 40) / n <= DEFAULT_SUBSTEP_S * (1 + 1e-9)
+    assert n == 1 or (1 / 40) / (n - 1) > DEFAULT_SUBSTEP_S * (1 + 1e-9)
+    assert substeps_for(1 / 20) == 2 * substeps_for(1 / 40)
+    assert substeps_for(1 / 40, 1 / 200) == 5
+    assert substeps_for(1 / 20, 1 / 200) == 10
+    assert substeps_for(1 / 40, 0.0101) == 3  # 2.48 -> 3: never longer than max_substep
     assert substeps_for(1 / 40, 1 / 40) == 1
     assert substeps_for(1 / 40, 1.0) == 1
     assert substeps_for(1 / 40, 1 / 120) == 3
@@ -109,7 +115,7 @@ def test_constant_body_torque_from_rest(axis):
     rpm = {0: [hi, w, lo, w], 1: [w, hi, w, lo], 2: [hi, lo, hi, lo]}[axis]
     force, *tau = rotor_wrench(v.thrust_coeff[0], v.L[0], *rpm)
     tau = np.array(tau)
-    assert abs(tau[axis]) > 0.1
+    assert abs(tau[axis]) > 0.05  # N m: roll/pitch 0.35, yaw 0.058
     others = [i for i in range(3) if i != axis]
     assert np.all(np.abs(tau[others]) <= 1e-12 * abs(tau[axis])), tau
     assert force == pytest.approx(4 * v.thrust_coeff[0] * w**2, rel=1e-12)
@@ -153,7 +159,8 @@ def test_torque_free_rotation_conserves_momentum_and_energy(asymmetric):
         m, e = _momentum_energy(s, vehicles.inertia)
         worst_m = max(worst_m, float((np.linalg.norm(m - m0, axis=-1) / np.linalg.norm(m0, axis=-1)).max()))
         worst_e = max(worst_e, float((np.abs(e - e0) / e0).max()))
-    # Measured ~1e-8 (RK4's O(h^4) drift at |omega| ~ 5 rad/s, h = 5 ms).
+    # Measured 1e-8 (vehicle) and 3e-8 (asymmetric) at the default substep (1/120 s when written),
+    # |omega| up to 5 rad/s: RK4's O(h^4) drift; 1/40 s per substep fails the asymmetric case.
     assert worst_m < 1e-6, worst_m
     assert worst_e < 1e-6, worst_e
     # The body rates really did change (else conservation would be trivial).

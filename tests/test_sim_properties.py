@@ -4,6 +4,7 @@ attitude conversions of :mod:`quadrl.sim.state`."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as hs
 from hypothesis.extra.numpy import arrays
@@ -68,10 +69,10 @@ def test_any_training_vehicle_any_command_stays_finite_and_unit(vehicle, actions
 
 @PROPERTY_SETTINGS
 @given(vehicle=training_vehicle())
-def test_any_training_vehicle_can_hover_and_the_payload_too(vehicle):
-    assert 0 < vehicle.hover_rpm[0] < MAX_RPM
-    heavy = Vehicles(vehicle.d, vehicle.r + 0.1, vehicle.L, vehicle.m * 1.3)
-    assert heavy.hover_rpm[0] > vehicle.hover_rpm[0]
+def test_any_training_vehicle_can_hover(vehicle):
+    # SPEC 2: every vehicle of the set can hover, with margin to the motor limit.
+    assert 0 < vehicle.hover_rpm[0] < 0.95 * MAX_RPM
+    assert 4 * vehicle.thrust_coeff[0] * vehicle.hover_rpm[0] ** 2 == pytest.approx(vehicle.m[0] * 9.81, rel=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -118,6 +119,14 @@ def test_euler_to_matrix_is_rz_ry_rx():
     # And quaternion_to_matrix agrees for both signs of the quaternion.
     quat = st.euler_to_quaternion(euler)
     np.testing.assert_allclose(st.quaternion_to_matrix(-quat), rot, atol=1e-14)
+
+
+def test_rotate_body_to_world_is_rz_ry_rx():
+    euler = _random_euler(500, 54)
+    vectors = np.random.default_rng(55).normal(size=(500, 3))
+    out = st.rotate_body_to_world(euler, vectors)
+    expected = np.stack([_rz(y) @ _ry(p) @ _rx(r) @ v for (r, p, y), v in zip(euler, vectors)])
+    np.testing.assert_allclose(out, expected, atol=1e-13)
 
 
 def test_sign_conventions():

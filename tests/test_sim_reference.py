@@ -15,10 +15,15 @@ from quadrl.sim.validation import attitude_error, fly_fast, fly_reference, max_e
 # Acceptance: what the tasks need (the 0.15 m / 0.15 rad waypoint tolerances are 1000x larger).
 POSITION_TOL_M = 1e-4
 ATTITUDE_TOL_RAD = 1e-4
-# Regression guard: RK4 at 5 ms against VODE at rtol 1e-11 measured 2.2e-9 m and 1.1e-10 rad on
-# this scenario. A sign error, a wrong inertia term or a halved substep count shows up as 1e-5 or
-# more; 1e-6 leaves 500x headroom for platform rounding differences.
-REGRESSION_TOL = 1e-6
+# Regression guards: RK4 at the default substep (1/120 s when written) against VODE at rtol 1e-11
+# measured 2.6e-9 m and 1.3e-10 rad on this scenario (benchmarks/integrator_convergence.py). Of
+# that, 2.5e-9 m is the reference's own floor: the error stays 2.51e-9 m from 1/200 s down to
+# 1/800 s. One RK4 step per control step gives 1.1e-7 m, model errors (a sign, an inertia term)
+# far more: 3e-8 m is 10x above the measurement and catches both. Attitude is less sensitive to
+# the substep here (3.7e-10 rad at one step per control step), so its guard, 1e-8 rad, only
+# catches model errors.
+REGRESSION_POS_M = 3e-8
+REGRESSION_ATT_RAD = 1e-8
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +44,8 @@ def test_fast_matches_tight_reference(flights):
     pos_err, att_err = max_errors(fast, reference)
     assert pos_err < POSITION_TOL_M, pos_err
     assert att_err < ATTITUDE_TOL_RAD, att_err
-    assert pos_err < REGRESSION_TOL, pos_err
-    assert att_err < REGRESSION_TOL, att_err
+    assert pos_err < REGRESSION_POS_M, pos_err
+    assert att_err < REGRESSION_ATT_RAD, att_err
     # Velocities and rates agree too (not only the integrated quantities).
     np.testing.assert_allclose(fast[..., st.VEL], reference[..., st.VEL], atol=1e-6)
     np.testing.assert_allclose(fast[..., st.RATES], reference[..., st.RATES], atol=1e-6)
@@ -70,8 +75,9 @@ def test_comparison_resolves_more_than_default_vode_error(flights):
 
 def test_coarse_substep_is_detected():
     """One RK4 step per 40 Hz control step is measurably worse than the default: the comparison
-    would catch a substep-count regression. Cheap: 2 vehicles, 1 s, default-tolerance reference."""
-    scenario = random_scenario(2, 1.0, 1 / 40, seed=1)
+    would catch a substep-count regression. Cheap: 2 vehicles, 1 s of the aggressive commands
+    (spread 0.4), where one step per control step is ~100x worse than the default substep."""
+    scenario = random_scenario(2, 1.0, 1 / 40, seed=1, spread=0.4)
     reference = fly_reference(scenario, rtol=1e-10)
     fine = max_errors(fly_fast(scenario, DEFAULT_SUBSTEP_S), reference)
     coarse = max_errors(fly_fast(scenario, 1 / 40), reference)

@@ -268,18 +268,36 @@ def test_samples_respect_spec_bounds(name):
 
 
 def test_samples_draw_d_first_then_r_L_m():
-    # SPEC 2: "Sample d first, then the bounds that depend on it" -- the exact draw order.
+    # SPEC 2: "Sample d first, then the bounds that depend on it". The draw is one row of four
+    # uniform fractions per vehicle, (d, r, L, m), each mapped into its range at that vehicle's d.
     n = 50
-    rng = np.random.default_rng(21)
-    d = rng.uniform(6.0, 12.0, n)
-    r = rng.uniform(0.05, 0.15, n)
-    L = rng.uniform(0.0167 * d + 0.05, 0.0334 * d + 0.05)
-    m = rng.uniform(0.1 * d - 0.3, 0.265 * d - 0.9)
+    u = np.random.default_rng(21).uniform(0.0, 1.0, (n, 4))
+    d = 6.0 + 6.0 * u[:, 0]
+    r = 0.05 + 0.10 * u[:, 1]
+    L = (0.0167 * d + 0.05) + (0.0167 * d) * u[:, 2]
+    m = (0.1 * d - 0.3) + (0.165 * d - 0.6) * u[:, 3]
     v = sample_vehicles("training", n, np.random.default_rng(21))
-    np.testing.assert_allclose(v.d, d, rtol=1e-15)
-    np.testing.assert_allclose(v.r, r, rtol=1e-15)
-    np.testing.assert_allclose(v.L, L, rtol=1e-15)
-    np.testing.assert_allclose(v.m, m, rtol=1e-15)
+    np.testing.assert_allclose(v.d, d, rtol=1e-14)
+    np.testing.assert_allclose(v.r, r, rtol=1e-14)
+    np.testing.assert_allclose(v.L, L, rtol=1e-14)
+    np.testing.assert_allclose(v.m, m, rtol=1e-14)
+
+
+def test_from_fractions_corners_and_overrides():
+    dist = get_distribution("training")
+    corners = dist.from_fractions(np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0]]))
+    np.testing.assert_allclose(corners.d, [6.0, 12.0])
+    np.testing.assert_allclose(corners.r, [0.05, 0.15])
+    np.testing.assert_allclose(corners.L, [0.0167 * 6 + 0.05, 0.0334 * 12 + 0.05])
+    np.testing.assert_allclose(corners.m, [0.1 * 6 - 0.3, 0.265 * 12 - 0.9])
+    # An overridden d moves the bounds of L and m with it.
+    at_d = dist.from_fractions(np.array([[0.3, 0.5, 1.0, 0.0]]), d=9.0)
+    assert at_d.d[0] == 9.0
+    assert at_d.L[0] == pytest.approx(0.0334 * 9 + 0.05, rel=1e-14)
+    assert at_d.m[0] == pytest.approx(0.1 * 9 - 0.3, rel=1e-14)
+    assert dist.from_fractions(np.array([[0.5, 0.5, 0.5, 0.5]]), m=1.0).m[0] == 1.0
+    with pytest.raises(ValueError, match="unknown vehicle parameter"):
+        dist.from_fractions(np.array([[0.5, 0.5, 0.5, 0.5]]), mass=1.0)
 
 
 @pytest.mark.parametrize("name", sorted(SPEC_SETS))

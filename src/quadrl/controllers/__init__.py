@@ -1,13 +1,20 @@
-"""Controllers by name: ``quadrl.controllers.load("hover")`` returns a ready controller."""
+"""Controllers by name: ``quadrl.controllers.load("pose-pid")`` returns a ready controller.
+
+``hover`` (open loop, every motor at 5323 RPM), ``pose-pid`` (tuned gains; ``gains="paper-pose"``
+for the paper's), ``velocity-pid`` (holds zero velocity; the cascade's inner loop).
+"""
 
 from __future__ import annotations
 
 from typing import Callable
 
 from quadrl.controllers.base import Controller, HoverController, Targets
+from quadrl.controllers.pose_pid import PosePID, VelocityPID
 
 _FACTORIES: dict[str, Callable[..., Controller]] = {
     "hover": HoverController,
+    "pose-pid": PosePID,
+    "velocity-pid": VelocityPID,
 }
 
 
@@ -30,4 +37,4 @@ def load(name: str, **kwargs) -> Controller:
     return factory(**kwargs)
 
 
-__all__ = ["Controller", "HoverController", "Targets", "available", "load", "register"]
+__all__ = ["Controller", "HoverController", "PosePID", "Targets", "VelocityPID", "available", "load", "register"]

@@ -37,6 +37,11 @@ ROLL_PITCH_SPAWN_RAD = 0.064 * np.pi
 YAW_SPAWN_RAD = 0.3 * np.pi
 """Start yaw is U[-0.3 pi, 0.3 pi] [paper 4.1.1]."""
 
+NOISE_BLOCK_STEPS = 64
+"""Each vehicle's sensor noise is drawn 64 steps at a time from its own generator [chosen: one
+generator call per vehicle per 64 steps instead of every step; the stream is the same for the
+single and the vector environment, so their equality holds with disturbances on]."""
+
 NOISE_STREAM = 0x6E6F697365
 """Second entry of the seed sequence of each vehicle's sensor-noise generator [chosen]: noise
 draws never shift the episode generator, so a flight's vehicle and start do not depend on
@@ -64,8 +69,11 @@ class Task(Protocol):
     def allocate(self, n: int) -> None:
         """Make room for the per-vehicle state of ``n`` vehicles."""
 
-    def spawn(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """Start position (3,) and Euler angles (3,) of one vehicle."""
+    spawn_draws: int
+    """How many uniform numbers :meth:`spawn` needs per vehicle."""
+
+    def spawn(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Start positions ``(N, 3)`` and Euler angles ``(N, 3)`` from uniforms ``(N, spawn_draws)``."""
 
     def on_reset(self, core: "QuadrotorCore", index: np.ndarray) -> None:
         """Set the targets (and any task state) of the vehicles at ``index``."""
@@ -131,6 +139,9 @@ class QuadrotorCore:
         self.failure = np.zeros(n, dtype=np.int8)
         self.episode_rngs: list[np.random.Generator | None] = [None] * n
         self.noise_rngs: list[np.random.Generator | None] = [None] * n
+        if self.sensor_noise is not None:
+            self._noise = np.zeros((n, NOISE_BLOCK_STEPS, OBS_SIZE))
+            self._noise_used = np.full(n, NOISE_BLOCK_STEPS)
 
     @property
     def dt(self) -> float:
@@ -144,6 +155,8 @@ class QuadrotorCore:
             raise ValueError(f"seed = {seed!r} must be a non-negative integer or None")
         self.episode_rngs[i] = np.random.default_rng(int(seed))
         self.noise_rngs[i] = np.random.default_rng([int(seed), NOISE_STREAM])
+        if self.sensor_noise is not None:
+            self._noise_used[i] = NOISE_BLOCK_STEPS  # the next observation draws a fresh block
         return int(seed)
 
     # ----------------------------------------------------------------------------- reset
@@ -152,29 +165,26 @@ class QuadrotorCore:
         from its own generator, unless ``options`` fixes them (see :func:`parse_reset_options`)."""
         index = np.atleast_1d(np.asarray(index, dtype=np.int64))
         fixed = parse_reset_options(options, len(index))
-        fractions = np.empty((len(index), 4))
-        position = np.empty((len(index), 3))
-        euler = np.empty((len(index), 3))
+        # One draw per vehicle from its own generator: 4 vehicle fractions, then the spawn's.
+        u = np.empty((len(index), 4 + self.task.spawn_draws))
         for k, i in enumerate(index):
-            rng = self.episode_rngs[i]
-            if rng is None:
+            if self.episode_rngs[i] is None:
                 self.seed(int(i), None)
-                rng = self.episode_rngs[i]
-            fractions[k] = rng.uniform(0.0, 1.0, 4)
-            position[k], euler[k] = self.task.spawn(rng)
-        new = self.distribution.from_fractions(fractions, **fixed.get("vehicle", {}))
+            u[k] = self.episode_rngs[i].random(u.shape[1])
+        position, euler = self.task.spawn(u[:, 4:])
+        d, r, L, m = self.distribution.parameters_from_fractions(u[:, :4], **fixed.get("vehicle", {}))
         if "position" in fixed:
             position = fixed["position"]
         if "euler" in fixed:
             euler = fixed["euler"]
-        self.vehicles.update(index, d=new.d, r=new.r, L=new.L, m=new.m)
+        self.vehicles.update(index, d=d, r=r, L=L, m=m)
         self.sim.reset(index, position=position, euler=euler)
         self.steps[index] = 0
         self.failure[index] = Failure.NONE
         if self.motor_delay is not None:
             self.motor_delay.reset(index, self.vehicles.hover_rpm[index, None])
         self.task.on_reset(self, index)
-        self.measurement.update(self.sim.state, self.target_position, self.target_yaw)
+        self.measurement.update(self.sim.state, self.target_position, self.target_yaw, index)
 
     # ----------------------------------------------------------------------------- step
     def rpm_from_action(self, action: np.ndarray) -> np.ndarray:
@@ -219,8 +229,13 @@ class QuadrotorCore:
         observation, plus sensor noise when disturbances are on."""
         obs = self.task.observe(self.measurement.obs.copy())
         if self.sensor_noise is not None:
-            for i in range(self.n):
-                obs[i] = self.sensor_noise(obs[i], self.noise_rngs[i])
+            for i in np.flatnonzero(self._noise_used >= NOISE_BLOCK_STEPS):
+                if self.noise_rngs[i] is None:
+                    self.seed(int(i), None)
+                self._noise[i] = self.sensor_noise.sample((NOISE_BLOCK_STEPS, OBS_SIZE), self.noise_rngs[i])
+                self._noise_used[i] = 0
+            obs += self._noise[np.arange(self.n), self._noise_used]
+            self._noise_used += 1
         return obs.astype(np.float32)
 
     def info(self) -> dict[str, np.ndarray]:

@@ -49,7 +49,8 @@ def _scalar_info(core: QuadrotorCore, i: int) -> dict[str, Any]:
         elif key == "phase":
             info[key] = Phase(int(v)).label
         elif np.ndim(v) == 0:
-            info[key] = v.item()
+            v = v.item()
+            info[key] = None if isinstance(v, float) and np.isnan(v) else v  # NaN: not defined yet
         else:
             info[key] = np.array(v)
     info["vehicle"] = core.vehicles.as_dict(i)
@@ -216,7 +217,8 @@ _PAYLOAD_DOC = """Payload pick-up and drop course [paper 4.2; SPEC 4], 40 Hz.
     the last waypoint without reaching the next one (``info["failure"] == "timeout"``).
 
     ``info``: ``phase`` ("to_pickup", "to_drop", "to_return", "done"), ``waypoints_reached``
-    (0-3), ``completion_time`` (s from spawn to the final P; NaN before), ``failure``, ``time``,
+    (0-3), ``completion_time`` (s from spawn to the final P; None before, NaN in the vector
+    env), ``failure``, ``time``,
     ``mass``, ``target``, ``vehicle``. ``reset`` options as the waypoint task.
 
     **Version history**: v0, the paper's course as fixed by SPEC.md.

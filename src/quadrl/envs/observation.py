@@ -102,11 +102,16 @@ class Measurement:
         self.max_abs_position = np.zeros(n)
         """``max(|x|, |y|, |z|)`` (m), for the box bounds."""
 
-    def update(self, state: np.ndarray, target_pos: np.ndarray, target_yaw: np.ndarray) -> None:
-        _observe(
-            state, target_pos, target_yaw, self.obs, self.error_norm, self.tilt_norm,
-            self.yaw_error_abs, self.tilt_cos, self.max_abs_position,
-        )
+    def update(self, state: np.ndarray, target_pos: np.ndarray, target_yaw: np.ndarray, index=None) -> None:
+        """Recompute from ``state``: every vehicle, or only those at ``index`` (an index array)."""
+        fields = (self.obs, self.error_norm, self.tilt_norm, self.yaw_error_abs, self.tilt_cos, self.max_abs_position)
+        if index is None:
+            _observe(state, target_pos, target_yaw, *fields)
+            return
+        part = tuple(np.empty((len(index),) + f.shape[1:]) for f in fields)
+        _observe(state[index], target_pos[index], target_yaw[index], *part)
+        for whole, sub in zip(fields, part):
+            whole[index] = sub
 
 
 def clip_target_error(obs: np.ndarray, max_norm: float) -> np.ndarray:

@@ -14,21 +14,21 @@ from quadrl.envs.core import ROLL_PITCH_SPAWN_RAD, YAW_SPAWN_RAD, QuadrotorCore
 from quadrl.envs.observation import ATTITUDE, BODY_RATES, E_PSI, clip_target_error
 
 
-def spawn_attitude(rng: np.random.Generator) -> np.ndarray:
-    """Roll and pitch U[-0.064 pi, 0.064 pi], yaw U[-0.3 pi, 0.3 pi] [paper 4.1.1]."""
-    return np.array(
-        [
-            rng.uniform(-ROLL_PITCH_SPAWN_RAD, ROLL_PITCH_SPAWN_RAD),
-            rng.uniform(-ROLL_PITCH_SPAWN_RAD, ROLL_PITCH_SPAWN_RAD),
-            rng.uniform(-YAW_SPAWN_RAD, YAW_SPAWN_RAD),
-        ]
-    )
+def spawn_attitude(u: np.ndarray) -> np.ndarray:
+    """Euler angles ``(N, 3)`` from uniforms ``u`` ``(N, 3)`` in [0, 1): roll and pitch
+    U[-0.064 pi, 0.064 pi], yaw U[-0.3 pi, 0.3 pi] [paper 4.1.1]."""
+    half_width = np.array([ROLL_PITCH_SPAWN_RAD, ROLL_PITCH_SPAWN_RAD, YAW_SPAWN_RAD])
+    return (2.0 * u - 1.0) * half_width
 
 
-def uniform_in_ball(rng: np.random.Generator, radius: float) -> np.ndarray:
-    direction = rng.normal(size=3)
-    direction /= np.linalg.norm(direction)
-    return direction * radius * rng.uniform() ** (1.0 / 3.0)
+def uniform_in_ball(u: np.ndarray, radius: float) -> np.ndarray:
+    """Points ``(N, 3)`` uniform in the ball of ``radius`` from uniforms ``u`` ``(N, 3)``:
+    a direction uniform on the sphere (z and azimuth) and a radius ``r u^(1/3)``."""
+    z = 2.0 * u[:, 0] - 1.0
+    azimuth = 2.0 * np.pi * u[:, 1]
+    ring = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    direction = np.stack([ring * np.cos(azimuth), ring * np.sin(azimuth), z], axis=1)
+    return direction * (radius * np.cbrt(u[:, 2]))[:, None]
 
 
 class WaypointTask:
@@ -47,8 +47,10 @@ class WaypointTask:
     def allocate(self, n: int) -> None:
         pass
 
-    def spawn(self, rng):
-        return uniform_in_ball(rng, self.START_RADIUS_M), spawn_attitude(rng)
+    spawn_draws = 6
+
+    def spawn(self, u):
+        return uniform_in_ball(u[:, :3], self.START_RADIUS_M), spawn_attitude(u[:, 3:6])
 
     def on_reset(self, core: QuadrotorCore, index) -> None:
         core.target_position[index] = 0.0
@@ -112,9 +114,11 @@ class PayloadCourseTask:
         self.empty_hub = np.zeros(n)
         self.completion_steps = np.full(n, -1, dtype=np.int64)
 
-    def spawn(self, rng):
+    spawn_draws = 6
+
+    def spawn(self, u):
         half = self.SPAWN_CUBE_SIDE_M / 2.0
-        return self.PICKUP + rng.uniform(-half, half, 3), spawn_attitude(rng)
+        return self.PICKUP + (2.0 * u[:, :3] - 1.0) * half, spawn_attitude(u[:, 3:6])
 
     def on_reset(self, core: QuadrotorCore, index) -> None:
         self.phase[index] = Phase.TO_PICKUP

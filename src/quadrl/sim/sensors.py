@@ -17,5 +17,10 @@ class SensorNoise:
             raise ValueError(f"sensor noise std = {std!r} must be finite and >= 0")
         self.std = std
 
+    def sample(self, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+        """Noise of the given shape."""
+        return rng.normal(0.0, self.std, shape)
+
     def __call__(self, observation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        return observation + rng.normal(0.0, self.std, observation.shape).astype(observation.dtype)
+        """``observation`` plus noise (same dtype)."""
+        return observation + self.sample(observation.shape, rng).astype(observation.dtype)

@@ -205,6 +205,11 @@ class ParameterDistribution:
         """Vehicles at the given positions ``fractions`` ``(N, 4)`` in [0, 1] of the (d, r, L, m)
         ranges, d first. A parameter given in ``overrides`` (``d``, ``r``, ``L`` or ``m``) replaces
         the drawn one, and the bounds of the later parameters follow an overridden d."""
+        return Vehicles(*self.parameters_from_fractions(fractions, **overrides))
+
+    def parameters_from_fractions(self, fractions: np.ndarray, **overrides) -> tuple[np.ndarray, ...]:
+        """As :meth:`from_fractions`, but the unvalidated ``(d, r, L, m)`` arrays (for
+        :meth:`Vehicles.update`, which validates them)."""
         u = np.atleast_2d(fractions)
         unknown = set(overrides) - {"d", "r", "L", "m"}
         if unknown:
@@ -220,7 +225,7 @@ class ParameterDistribution:
         r = pick("r", self.r.low(d), self.r.high(d), 1)
         L = pick("L", self.L.low(d), self.L.high(d), 2)
         m = pick("m", self.m.low(d), self.m.high(d), 3)
-        return Vehicles(d, r, L, m)
+        return d, r, L, m
 
     def contains(self, d, m) -> np.ndarray:
         """Whether (d, m) lies within this set's bounds (for success maps)."""

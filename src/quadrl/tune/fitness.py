@@ -51,7 +51,7 @@ def evaluation_set(n_vehicles: int = 100, seed: int = EVALUATION_SET_SEED) -> Ev
     vehicles = sample_vehicles("training", n_vehicles, rng)
     direction = rng.normal(size=(n_vehicles, 3))
     direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    euler = np.stack([spawn_attitude(rng) for _ in range(n_vehicles)])
+    euler = spawn_attitude(rng.random((n_vehicles, 3)))
     return EvaluationSet(vehicles, direction * 1.0, euler)
 
 
