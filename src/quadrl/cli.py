@@ -59,6 +59,25 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    from quadrl.tune.cmaes import TuneConfig, log_path, tune
+    from quadrl.tune.plots import plot_fitness
+
+    config = TuneConfig(
+        controller=args.controller, iterations=args.iterations, seed=args.seed, vehicles=args.vehicles,
+        popsize=args.popsize, checkpoint_every=args.checkpoint_every, workers=args.workers,
+    )
+    out = Path(args.out) if args.out else Path("results") / "tune" / f"{args.controller}.json"
+    gains = tune(config, out, resume=args.resume, progress=not args.quiet)
+    figure = plot_fitness({args.controller: log_path(out)}, out.with_name(out.stem + ".fitness.png"))
+    print(f"best fitness {gains.provenance['best_fitness']:.6g} after {gains.provenance['iterations']} iterations "
+          f"({gains.provenance['wall_time_s'] / 60:.1f} min)")
+    for name, value in {**gains.gains, **gains.trajectory}.items():
+        print(f"  {name:7s} {value:.4f}")
+    print(f"wrote {out}, {log_path(out)} and {figure}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadrl",
@@ -83,6 +102,19 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default=None, help="output folder (default results/evaluate/CONTROLLER-TASK)")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_evaluate)
+
+    tu = sub.add_parser("tune", help="tune PID gains with CMA-ES as the paper does (SPEC 6)")
+    tu.add_argument("controller", choices=("pose-pid", "velocity-pid"))
+    tu.add_argument("--iterations", type=int, default=1000, help="CMA-ES iterations (default 1000, the paper's)")
+    tu.add_argument("--seed", type=int, default=1, help="pycma seed (>= 1)")
+    tu.add_argument("--vehicles", type=int, default=100, help="evaluation vehicles (default 100, the paper's)")
+    tu.add_argument("--popsize", type=int, default=None, help="candidates per iteration (default: pycma's)")
+    tu.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")
+    tu.add_argument("--workers", type=int, default=0, help="processes (default: one per core)")
+    tu.add_argument("--out", default=None, help="gains file to write (default results/tune/CONTROLLER.json)")
+    tu.add_argument("--resume", action="store_true", help="continue from the checkpoint beside --out")
+    tu.add_argument("--quiet", action="store_true", help="no progress bar")
+    tu.set_defaults(func=cmd_tune)
     return parser
 
 

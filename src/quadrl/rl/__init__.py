@@ -1,0 +1,1 @@
+"""Reinforcement learning: the paper's Soft Actor-Critic."""
