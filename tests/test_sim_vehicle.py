@@ -353,3 +353,13 @@ def test_contains_matches_bounds():
     assert not dist.contains(10.0, 0.265 * 10 - 0.9 + 1e-6)
     assert not dist.contains(5.9, 0.5)
     assert not dist.contains(12.1, 1.5)
+
+
+def test_update_error_names_the_vehicle_by_its_batch_index():
+    import re
+
+    vehicles = sample_vehicles("training", 5, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=re.escape("vehicle 3: mass")):
+        vehicles.update(3, m=100.0)
+    with pytest.raises(ValueError, match=re.escape("vehicle 4: mass")):
+        vehicles.update(np.array([1, 4]), m=np.array([0.5, 100.0]))

@@ -11,7 +11,7 @@ def check_finite(name: str, value: np.ndarray) -> None:
     bad = ~np.isfinite(value)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"{name}{list(idx)} = {value[idx]!r} is not finite; it must be a finite number")
+        raise ValueError(f"{name}{list(idx)} = {float(value[idx])!r} is not finite; it must be a finite number")
 
 
 def check_shape(name: str, value: np.ndarray, shape: tuple[int, ...]) -> None:

@@ -70,16 +70,18 @@ _FIELD_DOC = {
 }
 
 
-def validate_parameters(d: np.ndarray, r: np.ndarray, L: np.ndarray, m: np.ndarray) -> None:
+def validate_parameters(d: np.ndarray, r: np.ndarray, L: np.ndarray, m: np.ndarray, numbers=None) -> None:
     """Raise ``ValueError`` naming the field, the value and the allowed range for a vehicle the
     model cannot fly: a non-finite or non-positive parameter, or one too heavy to hover at
-    :data:`MAX_RPM` (all four rotors together must lift more than ``m g``)."""
+    :data:`MAX_RPM` (all four rotors together must lift more than ``m g``). ``numbers`` are the
+    vehicles' indices in their batch, for the message (default ``0 .. N-1``)."""
+    label = (lambda i: i) if numbers is None else (lambda i: int(np.atleast_1d(numbers)[i]))
     for name, arr in (("d", d), ("r", r), ("L", L), ("m", m)):
         bad = ~np.isfinite(arr) | (arr <= 0.0)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise ValueError(
-                f"vehicle {i}: {_FIELD_DOC[name]} = {arr[i]!r} is outside the allowed range: "
+                f"vehicle {label(i)}: {_FIELD_DOC[name]} = {float(arr[i])!r} is outside the allowed range: "
                 f"it must be finite and > 0"
             )
     max_mass = 4.0 * thrust_coefficient(d) * MAX_RPM**2 / GRAVITY
@@ -87,7 +89,7 @@ def validate_parameters(d: np.ndarray, r: np.ndarray, L: np.ndarray, m: np.ndarr
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise ValueError(
-            f"vehicle {i}: mass m = {m[i]!r} kg is outside the allowed range: with d = {d[i]!r} in "
+            f"vehicle {label(i)}: mass m = {float(m[i])!r} kg is outside the allowed range: with d = {float(d[i]):.4g} in "
             f"the four rotors lift at most {max_mass[i]:.4g} kg at the {MAX_RPM:.0f} RPM motor limit, "
             f"so m must be in (0, {max_mass[i]:.4g}) kg"
         )
@@ -139,7 +141,7 @@ class Vehicles:
         for name, value in (("d", d), ("r", r), ("L", L), ("m", m)):
             current = getattr(self, name)[index]
             new[name] = np.broadcast_to(np.asarray(value, dtype=np.float64), np.shape(current)) if value is not None else current
-        validate_parameters(*(np.atleast_1d(new[k]) for k in ("d", "r", "L", "m")))
+        validate_parameters(*(np.atleast_1d(new[k]) for k in ("d", "r", "L", "m")), numbers=np.arange(len(self))[index])
         for name in ("d", "r", "L", "m"):
             getattr(self, name)[index] = new[name]
         self._derive(index)
