@@ -82,7 +82,7 @@ def _fly_velocity(setpoint, yaw_rate_sp, seconds=4.0):
     v = fixed_vehicle()
     sim = Simulator(v, 1 / 40)
     sim.reset(position=np.zeros((1, 3)))
-    pid = VelocityPID("paper-velocity")
+    pid = VelocityPID()  # the shipped, CMA-ES-tuned gains
     pid.reset(1, sim.control_dt)
     m = Measurement(1)
     targets = Targets(np.zeros((1, 3)), np.zeros(1), np.zeros(1, bool))
@@ -98,17 +98,17 @@ def _fly_velocity(setpoint, yaw_rate_sp, seconds=4.0):
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
 def test_velocity_pid_tracks_a_step_in_each_axis(axis):
-    """Paper gains, fixed vehicle, 1 m/s step: within 0.15 m/s over the last second of 4 s
-    (the other axes within 0.15 m/s of zero)."""
+    """Tuned gains, fixed vehicle, 1 m/s step: within 0.01 m/s over the last second of 4 s
+    (the other axes within 0.01 m/s of zero)."""
     sp = np.zeros(3)
     sp[axis] = 1.0
     vel, _ = _fly_velocity(sp, 0.0)
-    np.testing.assert_array_less(np.abs(vel[-40:] - sp), 0.15)
+    np.testing.assert_array_less(np.abs(vel[-40:] - sp), 0.01)  # measured: 2e-5 m/s
 
 
 def test_velocity_pid_tracks_a_yaw_rate_step():
     _, yaw_rate = _fly_velocity(np.zeros(3), 1.0)
-    np.testing.assert_array_less(np.abs(yaw_rate[-40:] - 1.0), 0.15)
+    np.testing.assert_array_less(np.abs(yaw_rate[-40:] - 1.0), 0.01)  # measured: 3e-5 rad/s
 
 
 def test_pose_pid_flies_the_fixed_vehicle_to_a_waypoint():

@@ -128,3 +128,16 @@ def test_resume_errors(tmp_path):
 def test_bad_tune_configs(kw, fragment):
     with pytest.raises(ValueError, match=fragment):
         _short(**kw)
+
+
+def test_tune_command_writes_gains_log_and_figure(tmp_path, capsys):
+    from quadrl.cli import main
+
+    out = tmp_path / "v.json"
+    rc = main(["tune", "velocity-pid", "--iterations", "2", "--vehicles", "2", "--popsize", "3", "--workers", "1", "--seed", "2", "--out", str(out), "--quiet"])
+    assert rc == 0
+    assert load_gains(out).controller == "velocity-pid"
+    assert cmaes.log_path(out).exists() and (tmp_path / "v.fitness.png").stat().st_size > 1000
+    assert "best fitness" in capsys.readouterr().out
+    assert main(["tune", "velocity-pid", "--iterations", "2", "--out", str(tmp_path / "w.json"), "--resume", "--quiet"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err

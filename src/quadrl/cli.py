@@ -78,6 +78,29 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from quadrl.rl.runs import run_all, select_best
+    from quadrl.rl.sac import preset
+    from quadrl.rl.train import TrainConfig, train
+
+    overrides = {"episodes": args.episodes} if args.episodes else {}
+    config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed)
+    out = Path(args.out) if args.out else Path("results") / "train" / f"{args.controller}-{args.preset}"
+    if args.runs == 1 and args.backend == "local":
+        state = train(config, out, resume=args.resume, progress=not args.quiet)
+        last = state.metrics[-1] if state.metrics else {}
+        print(f"{args.controller} ({args.preset}): {state.episodes} episodes, {state.env_steps} steps, "
+              f"{state.gradient_steps} gradient steps, {state.wall_time_s / 60:.1f} min; "
+              f"last test: success {last.get('test_success', float('nan')):.0%}, error {last.get('test_error', float('nan')):.3f} m")
+        print(f"wrote {out}/policy.pt, metrics.csv, checkpoint.pt")
+        return 0
+    policies = run_all(config, args.runs, out, backend=args.backend, resume=args.resume)
+    summary = select_best(args.controller, policies, out=out)
+    print(f"selected run {summary['selected']} (payload success {summary['selection_success_rate'][summary['selected']]:.1%} "
+          f"on the selection set, {summary['report_success_rate']:.1%} on the report set); wrote {out}/selection.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadrl",
@@ -115,6 +138,20 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--resume", action="store_true", help="continue from the checkpoint beside --out")
     tu.add_argument("--quiet", action="store_true", help="no progress bar")
     tu.set_defaults(func=cmd_tune)
+
+    from quadrl.rl.sac import PRESETS
+
+    tr = sub.add_parser("train", help="train a learned controller with SAC (SPEC 7)")
+    tr.add_argument("--controller", required=True, choices=("fully-learned", "fixed", "cascade"))
+    tr.add_argument("--preset", default="fast", choices=sorted(PRESETS), help="hyperparameters (default fast; paper = SPEC 7 exactly)")
+    tr.add_argument("--episodes", type=int, default=None, help="override the preset's episode count")
+    tr.add_argument("--runs", type=int, default=1, help="independent runs; more than one selects the best on the payload course")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--backend", default="local", choices=("local", "ray"), help="local processes or Ray tasks")
+    tr.add_argument("--resume", action="store_true", help="continue from the checkpoint(s) in --out")
+    tr.add_argument("--out", default=None, help="output folder (default results/train/CONTROLLER-PRESET)")
+    tr.add_argument("--quiet", action="store_true")
+    tr.set_defaults(func=cmd_train)
     return parser
 
 

@@ -82,6 +82,12 @@ class SACConfig:
 
 PRESETS: dict[str, SACConfig] = {
     "paper": SACConfig(),
+    # [chosen] for a 2-core CPU: 16 vehicles collect in parallel, 256-256 networks, a 10x larger
+    # actor learning rate, half the gradient steps per episode, a 1e6 buffer, 5000 random steps.
+    "fast": SACConfig(
+        preset="fast", episodes=1200, num_envs=16, hidden=(256, 256), actor_lr=3e-4,
+        buffer_size=1_000_000, initial_random_steps=5_000, gradient_steps_per_episode=64,
+    ),
 }
 
 
@@ -209,7 +215,7 @@ class SAC:
 
     @property
     def alpha(self) -> float:
-        return float(self.log_alpha.exp())
+        return float(self.log_alpha.detach().exp())
 
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """One gradient step of the critics, the actor and the temperature, then Polyak."""
@@ -240,7 +246,7 @@ class SAC:
         self.alpha_opt.step()
 
         polyak_update(self.targets, self.critics, c.tau)
-        return {"critic_loss": float(critic_loss), "actor_loss": float(actor_loss), "alpha": self.alpha, "entropy": float(-logp.mean())}
+        return {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "alpha": self.alpha, "entropy": -logp.mean().item()}
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:

@@ -75,6 +75,7 @@ class TrainState:
     wall_time_s: float = 0.0
     metrics: list[dict] = field(default_factory=list)
     recent_returns: list[float] = field(default_factory=list)
+    losses: dict = field(default_factory=dict)
 
 
 def new_state(config: TrainConfig) -> TrainState:
@@ -140,7 +141,7 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             finished = collect_step(state, c)
             for _ in range(finished * c.gradient_steps_per_episode):
                 if state.buffer.size >= c.batch_size and state.env_steps >= c.initial_random_steps:
-                    losses = state.agent.update(state.buffer.sample(c.batch_size, state.rng))
+                    state.losses = state.agent.update(state.buffer.sample(c.batch_size, state.rng))
                     state.gradient_steps += 1
             if finished:
                 bar.update(finished)
@@ -149,9 +150,11 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             if state.episodes >= next_test or state.episodes >= c.episodes:
                 row = {"episode": state.episodes, "env_steps": state.env_steps, "gradient_steps": state.gradient_steps,
                        "train_return": float(np.mean(state.recent_returns[-20:])) if state.recent_returns else float("nan"),
-                       "alpha": state.agent.alpha, "elapsed_s": time.perf_counter() - started}
+                       "alpha": state.agent.alpha, "critic_loss": state.losses.get("critic_loss", float("nan")),
+                       "elapsed_s": time.perf_counter() - started}
                 row.update(test_policy(state.agent, config.controller, seed=10_000 + config.seed))
                 state.metrics.append(row)
+                log_tensorboard(out, row)
                 bar.set_postfix(ret=f"{row['train_return']:.0f}", test_err=f"{row['test_error']:.3f}", ok=f"{row['test_success']:.0%}")
                 next_test += config.test_every
             if state.episodes >= next_ckpt or state.episodes >= c.episodes:
@@ -170,6 +173,25 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                     "preset": c.preset, "seed": config.seed, "episodes": state.episodes, "wall_time_s": state.wall_time_s}, buf)
         atomic_write_bytes(out / "policy.pt", buf.getvalue())
     return state
+
+
+_WRITERS: dict = {}
+
+
+def log_tensorboard(out: Path, row: dict) -> None:
+    """The test-point metrics as TensorBoard scalars (``tensorboard --logdir OUT``), where the
+    ``tensorboard`` package is installed; the CSV is always written."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return
+    writer = _WRITERS.get(out)
+    if writer is None:
+        writer = _WRITERS[out] = SummaryWriter(str(out / "tensorboard"))
+    for key, value in row.items():
+        if key != "episode":
+            writer.add_scalar(key, value, row["episode"])
+    writer.flush()
 
 
 def collect_step(state: TrainState, c: SACConfig) -> int:
@@ -209,7 +231,7 @@ def save_checkpoint(path: Path, state: TrainState, config: TrainConfig) -> None:
                    "arrays": {k: v[: state.buffer.size] for k, v in state.buffer.arrays.items()}},
         "env": pickle.dumps(state.env),
         "rest": {k: getattr(state, k) for k in ("obs", "restarting", "episode_return", "rng", "episodes", "env_steps",
-                                                 "gradient_steps", "wall_time_s", "metrics", "recent_returns")},
+                                                 "gradient_steps", "wall_time_s", "metrics", "recent_returns", "losses")},
     }
     buf = io.BytesIO()
     torch.save(payload, buf, pickle_protocol=4)

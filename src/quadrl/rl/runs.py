@@ -1,0 +1,75 @@
+"""Several independent training runs, spread over processes (``local``) or a Ray cluster
+(``ray``), then the paper's selection: the run with the best payload-course success on a
+selection set of vehicles, reported on a separate set [paper 5, SPEC 7].
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+from quadrl.io import write_json
+from quadrl.rl.train import TrainConfig, train
+
+BACKENDS = ("local", "ray")
+SELECTION_SEED = 7_000
+"""Seed of the selection set of payload-course vehicles [chosen]."""
+REPORT_SEED = 8_000
+"""Seed of the separate set the selected run is reported on [chosen]."""
+
+
+def _train_one(args) -> str:
+    config, out, resume = args
+    import torch
+
+    torch.set_num_threads(1)  # one core per run; runs are the unit of parallelism
+    train(config, out, resume=resume and (Path(out) / "checkpoint.pt").exists(), progress=False)
+    return str(Path(out) / "policy.pt")
+
+
+def run_all(config: TrainConfig, runs: int, out: str | Path, *, backend: str = "local", resume: bool = False,
+            workers: int = 0) -> list[str]:
+    """Train ``runs`` runs with seeds ``config.seed + k`` into ``out/run-k``; returns their
+    policy files. ``resume`` continues each run from its checkpoint where it has one."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend = {backend!r} must be one of {BACKENDS}")
+    if runs < 1:
+        raise ValueError(f"runs = {runs!r} must be >= 1")
+    out = Path(out)
+    jobs = [(replace(config, seed=config.seed + k), str(out / f"run-{k}"), resume) for k in range(runs)]
+    if backend == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(num_cpus=workers or None, include_dashboard=False, log_to_driver=False)
+        task = ray.remote(num_cpus=1)(_train_one)
+        return ray.get([task.remote(job) for job in jobs])
+    n = workers or min(runs, os.cpu_count() or 1)
+    if n == 1:
+        return [_train_one(job) for job in jobs]
+    with ProcessPoolExecutor(n) as pool:
+        return list(pool.map(_train_one, jobs))
+
+
+def select_best(controller: str, policies: list[str], *, tests: int = 100, out: str | Path | None = None) -> dict:
+    """Fly each policy on the same ``tests`` payload-course vehicles (selection set), keep the
+    best, and report it on ``tests`` other vehicles. Returns (and writes) the selection summary."""
+    from quadrl.controllers.learned import LearnedController
+    from quadrl.eval.protocol import EvaluationConfig, evaluate
+
+    scores = []
+    for path in policies:
+        result = evaluate(LearnedController(controller, path), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=SELECTION_SEED), progress=False)
+        scores.append(result.summary["success_rate"])
+    best = max(range(len(policies)), key=lambda k: (scores[k], -k))
+    report = evaluate(LearnedController(controller, policies[best]), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=REPORT_SEED), progress=False)
+    summary = {
+        "controller": controller, "policies": policies, "selection_success_rate": scores, "selected": best,
+        "selected_policy": policies[best], "selection_seed": SELECTION_SEED, "report_seed": REPORT_SEED,
+        "report_success_rate": report.summary["success_rate"], "report": report.summary,
+    }
+    if out is not None:
+        write_json(Path(out) / "selection.json", summary)
+    return summary

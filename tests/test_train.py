@@ -1,0 +1,130 @@
+"""The SAC trainer: it learns, it resumes exactly, its checkpoints survive interruption, and
+several runs (local processes or Ray) end in a selection."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from quadrl.rl import train as train_mod
+from quadrl.rl.sac import SACConfig
+from quadrl.rl.train import TrainConfig, load_checkpoint, test_policy, train
+
+TINY = SACConfig(preset="test", episodes=12, num_envs=4, hidden=(32, 32), buffer_size=20_000, initial_random_steps=200,
+                 batch_size=64, gradient_steps_per_episode=8, actor_lr=3e-4)
+
+
+def _weights(agent):
+    return [p.detach().clone() for p in agent.actor.parameters()] + [p.detach().clone() for p in agent.critics.parameters()]
+
+
+def test_resume_continues_exactly(tmp_path):
+    config = TrainConfig("fully-learned", TINY, seed=1, test_every=4, checkpoint_every=2)
+    whole = train(config, tmp_path / "a", progress=False)
+    part = train(config, tmp_path / "b", progress=False, stop_after_episodes=6)
+    assert 6 <= part.episodes < TINY.episodes
+    resumed = train(config, tmp_path / "b", resume=True, progress=False)
+    assert resumed.episodes == whole.episodes and resumed.env_steps == whole.env_steps
+    assert resumed.gradient_steps == whole.gradient_steps > 0
+    for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
+        assert torch.equal(a, b)
+    assert (tmp_path / "b" / "policy.pt").exists()
+    assert [m["episode"] for m in resumed.metrics] == [m["episode"] for m in whole.metrics]
+
+
+def test_interrupted_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypatch):
+    config = TrainConfig("fully-learned", TINY, seed=2, test_every=100, checkpoint_every=2)
+    train(config, tmp_path, progress=False, stop_after_episodes=2)
+    before = (tmp_path / "checkpoint.pt").read_bytes()
+
+    def crash(fd):
+        raise OSError("disk pulled out mid-write")
+
+    monkeypatch.setattr(os, "fsync", crash)
+    with pytest.raises(OSError):
+        train(config, tmp_path, resume=True, progress=False)
+    assert (tmp_path / "checkpoint.pt").read_bytes() == before
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+    state, _ = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert state.episodes >= 2
+
+
+def test_kill_9_then_resume(tmp_path):
+    """A real ``kill -9`` of ``quadrl train`` mid-run; ``--resume`` finishes the run and keeps
+    every test point logged before the last checkpoint."""
+    out = tmp_path / "run"
+    code = (
+        "import sys; from quadrl.rl.sac import SACConfig; from quadrl.rl.train import TrainConfig, train;"
+        "c = SACConfig(preset='test', episodes=400, num_envs=4, hidden=(32, 32), buffer_size=50_000, initial_random_steps=200,"
+        " batch_size=64, gradient_steps_per_episode=4, actor_lr=3e-4);"
+        f"train(TrainConfig('fully-learned', c, seed=3, test_every=10, checkpoint_every=10), r'{out}', progress=False)"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    deadline = time.time() + 120
+    while not (out / "checkpoint.pt").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert (out / "checkpoint.pt").exists(), "no checkpoint before the kill"
+    saved, config = load_checkpoint(out / "checkpoint.pt")
+    assert saved.episodes < 400
+    logged = [m["episode"] for m in saved.metrics]
+    state = train(replace(config), out, resume=True, progress=False)
+    assert state.episodes >= 400
+    assert [m["episode"] for m in state.metrics][: len(logged)] == logged
+
+
+def test_it_learns(tmp_path):
+    """Within about two minutes on the waypoint task, the trained deterministic policy's return
+    on the test flights beats the uniform random policy's by at least 30%."""
+    config = TrainConfig("fully-learned", LEARN, seed=0, test_every=1000, checkpoint_every=1000)
+    rng = np.random.default_rng(0)
+
+    class RandomAgent:
+        def act(self, obs, deterministic=False):
+            return rng.uniform(-1, 1, (obs.shape[0], 4)).astype(np.float32)
+
+    random_return = test_policy(RandomAgent(), "fully-learned", seed=99, n=32)["test_return"]
+    start = time.perf_counter()
+    state = train(config, tmp_path, progress=False)
+    trained = test_policy(state.agent, "fully-learned", seed=99, n=32)
+    assert time.perf_counter() - start < 240
+    assert trained["test_return"] > 0.7 * random_return, (trained, random_return)  # returns are negative
+
+
+LEARN = SACConfig(preset="test-learn", episodes=300, num_envs=16, hidden=(64, 64), buffer_size=200_000,
+                  initial_random_steps=2000, batch_size=128, gradient_steps_per_episode=16, actor_lr=1e-3, critic_lr=1e-3)
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_two_runs_and_selection(tmp_path, backend):
+    if backend == "ray":
+        pytest.importorskip("ray")
+    from quadrl.rl.runs import run_all, select_best
+
+    config = TrainConfig("fully-learned", replace(TINY, episodes=8), seed=5, test_every=100, checkpoint_every=100)
+    policies = run_all(config, 2, tmp_path, backend=backend, workers=2)
+    assert len(policies) == 2 and all(os.path.exists(p) for p in policies)
+    summary = select_best("fully-learned", policies, tests=3, out=tmp_path)
+    assert summary["selected"] in (0, 1) and len(summary["selection_success_rate"]) == 2
+    assert (tmp_path / "selection.json").exists()
+
+
+def test_bad_train_inputs(tmp_path):
+    with pytest.raises(ValueError, match="controller"):
+        TrainConfig("lqr", TINY)
+    with pytest.raises(ValueError, match="no checkpoint"):
+        train(TrainConfig("fully-learned", TINY), tmp_path / "none", resume=True, progress=False)
+    with pytest.raises(ValueError, match="critic_lr"):
+        replace(TINY, critic_lr=-1.0)
+    train(TrainConfig("fully-learned", TINY, seed=1, checkpoint_every=2), tmp_path / "x", progress=False, stop_after_episodes=2)
+    with pytest.raises(ValueError, match="different configuration"):
+        train(TrainConfig("fully-learned", replace(TINY, batch_size=32), seed=1), tmp_path / "x", resume=True, progress=False)
+    _ = train_mod
