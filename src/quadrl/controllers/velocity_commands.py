@@ -54,13 +54,15 @@ class VelocityCommandVectorEnv(gymnasium.vector.VectorWrapper):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         velocity, yaw_rate = velocity_setpoints(np.asarray(actions).reshape(self.num_envs, 4))
-        if self._restart.any():
-            self.pid.reset_vehicles(np.flatnonzero(self._restart))
         targets = Targets(self.core.target_position.copy(), self.core.target_yaw.copy(), np.zeros(self.num_envs, bool))
         motors = self.pid.track(self._obs, velocity, yaw_rate, targets)
         obs, reward, terminated, truncated, info = self.env.step(motors)
+        if self._restart.any():
+            # NEXT_STEP autoreset: this step reset them, so their PID starts afresh from the
+            # first observation of the new episode.
+            self.pid.reset_vehicles(np.flatnonzero(self._restart))
         self._obs = obs
-        self._restart = terminated | truncated  # NEXT_STEP autoreset: they restart at the next step
+        self._restart = terminated | truncated
         return obs, reward, terminated, truncated, info
 
 

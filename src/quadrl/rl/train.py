@@ -93,25 +93,29 @@ def new_state(config: TrainConfig) -> TrainState:
     )
 
 
-def test_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES) -> dict[str, float]:
-    """Deterministic flights of the waypoint experiment: success rate, mean return and mean
-    final position error (m) of the surviving vehicles."""
+def test_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99) -> dict[str, float]:
+    """Deterministic flights of the waypoint experiment: success rate, mean return, mean
+    discounted return (what SAC maximizes) and mean final position error (m) of the survivors."""
     env = make_env(controller, n, mode="experiment")
     obs, _ = env.reset(seed=seed)
     done = np.zeros(n, bool)
     ret = np.zeros(n)
+    discounted = np.zeros(n)
+    discount = 1.0
     success = np.zeros(n, bool)
     final_error = np.full(n, np.nan)
     while not done.all():
         obs, reward, term, trunc, info = env.step(agent.act(obs, deterministic=True))
         ret += np.where(done, 0.0, reward)
+        discounted += np.where(done, 0.0, discount * reward)
+        discount *= gamma
         ended = (term | trunc) & ~done
         success[ended] = info["is_success"][ended]
         final_error[ended] = np.linalg.norm(obs[ended, :3], axis=1)
         done |= ended
     ok = final_error[success]
     return {"test_success": float(success.mean()), "test_return": float(ret.mean()),
-            "test_error": float(ok.mean()) if ok.size else float("nan")}
+            "test_discounted_return": float(discounted.mean()), "test_error": float(ok.mean()) if ok.size else float("nan")}
 
 
 def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True,
