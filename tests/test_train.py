@@ -14,7 +14,7 @@ import torch
 
 from quadrl.rl import train as train_mod
 from quadrl.rl.sac import SACConfig
-from quadrl.rl.train import TrainConfig, load_checkpoint, test_policy, train
+from quadrl.rl.train import TrainConfig, load_checkpoint, score_policy, train
 
 TINY = SACConfig(preset="test", episodes=12, num_envs=4, hidden=(32, 32), buffer_size=20_000, initial_random_steps=200,
                  batch_size=64, gradient_steps_per_episode=8, actor_lr=3e-4)
@@ -95,10 +95,10 @@ def test_it_learns(tmp_path):
         def act(self, obs, deterministic=False):
             return rng.uniform(-1, 1, (obs.shape[0], 4)).astype(np.float32)
 
-    random = test_policy(RandomAgent(), "fully-learned", seed=99, n=32)
+    random = score_policy(RandomAgent(), "fully-learned", seed=99, n=32)
     start = time.perf_counter()
     state = train(config, tmp_path, progress=False)
-    trained = test_policy(state.agent, "fully-learned", seed=99, n=32)
+    trained = score_policy(state.agent, "fully-learned", seed=99, n=32)
     assert time.perf_counter() - start < 400
     assert trained["test_discounted_return"] > 0.8 * random["test_discounted_return"], (trained, random)  # both negative
     assert random["test_success"] == 0.0 and trained["test_success"] >= 0.5

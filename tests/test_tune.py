@@ -68,11 +68,12 @@ def test_velocity_schedule_and_error():
     assert velocity[0, 0] == 1.0 and velocity[200, 1] == 1.0 and velocity[400, 2] == 1.0 and yaw_rate[600] == 1.0
     assert velocity[800, 0] == -1.0 and yaw_rate[1599] == -1.0
     eval_set = fitness.evaluation_set(4)
-    paper = load_gains(cmaes_path("paper-velocity")).vector()
-    errors = fitness.velocity_errors(np.stack([paper, start_values("velocity-pid")]), eval_set)
-    # Perfect tracking is impossible (each step change costs a transient), so e > 0; the paper's
-    # gains track well: well under the soft-clip knee.
-    assert np.all(errors > 1.0) and np.all(errors[0] < 200.0)
+    tuned = load_gains(cmaes_path("tuned-velocity")).vector()
+    errors = fitness.velocity_errors(np.stack([tuned, start_values("velocity-pid")]), eval_set)
+    # Perfect tracking is impossible (each step change costs a transient), so e > 0; the tuned
+    # gains track well (measured 6-12 on these vehicles), far under the soft-clip knee, and far
+    # better than the all-5.0 start (460-1200: its z loop oscillates).
+    assert np.all(errors > 1.0) and np.all(errors[0] < 20.0) and np.all(errors[1] > 10 * errors[0])
 
 
 def _short(**kw):

@@ -82,10 +82,11 @@ class SACConfig:
 
 PRESETS: dict[str, SACConfig] = {
     "paper": SACConfig(),
-    # [chosen] for a 2-core CPU: 16 vehicles collect in parallel, 256-256 networks, a 10x larger
-    # actor learning rate, half the gradient steps per episode, a 1e6 buffer, 5000 random steps.
+    # [chosen] for a 2-core CPU: 16 vehicles collect in parallel, 256-256 networks, a 3x larger
+    # actor learning rate (10x learned faster but collapsed after 800 episodes), half the
+    # gradient steps per episode, a 1e6 buffer, 5000 random steps.
     "fast": SACConfig(
-        preset="fast", episodes=1200, num_envs=16, hidden=(256, 256), actor_lr=3e-4,
+        preset="fast", episodes=1200, num_envs=16, hidden=(256, 256), actor_lr=1e-4,
         buffer_size=1_000_000, initial_random_steps=5_000, gradient_steps_per_episode=64,
     ),
 }

@@ -93,7 +93,7 @@ def new_state(config: TrainConfig) -> TrainState:
     )
 
 
-def test_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99) -> dict[str, float]:
+def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99) -> dict[str, float]:
     """Deterministic flights of the waypoint experiment: success rate, mean return, mean
     discounted return (what SAC maximizes) and mean final position error (m) of the survivors."""
     env = make_env(controller, n, mode="experiment")
@@ -156,7 +156,7 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                        "train_return": float(np.mean(state.recent_returns[-20:])) if state.recent_returns else float("nan"),
                        "alpha": state.agent.alpha, "critic_loss": state.losses.get("critic_loss", float("nan")),
                        "elapsed_s": time.perf_counter() - started}
-                row.update(test_policy(state.agent, config.controller, seed=10_000 + config.seed))
+                row.update(score_policy(state.agent, config.controller, seed=10_000 + config.seed))
                 state.metrics.append(row)
                 log_tensorboard(out, row)
                 bar.set_postfix(ret=f"{row['train_return']:.0f}", test_err=f"{row['test_error']:.3f}", ok=f"{row['test_success']:.0%}")
