@@ -99,7 +99,7 @@ def test_it_learns(tmp_path):
     start = time.perf_counter()
     state = train(config, tmp_path, progress=False)
     trained = score_policy(state.agent, "fully-learned", seed=99, n=32)
-    assert time.perf_counter() - start < 400
+    assert time.perf_counter() - start < 600  # about 2.5 min alone, 5 min beside two trainings
     assert trained["test_discounted_return"] > 0.8 * random["test_discounted_return"], (trained, random)  # both negative
     assert random["test_success"] == 0.0 and trained["test_success"] >= 0.5
 
