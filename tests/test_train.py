@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import torch
 
-from quadrl.rl import train as train_mod
 from quadrl.rl.sac import SACConfig
 from quadrl.rl.train import TrainConfig, load_checkpoint, score_policy, train
 
@@ -132,4 +131,3 @@ def test_bad_train_inputs(tmp_path):
     train(TrainConfig("fully-learned", TINY, seed=1, checkpoint_every=2), tmp_path / "x", progress=False, stop_after_episodes=2)
     with pytest.raises(ValueError, match="different configuration"):
         train(TrainConfig("fully-learned", replace(TINY, batch_size=32), seed=1), tmp_path / "x", resume=True, progress=False)
-    _ = train_mod

@@ -32,6 +32,22 @@ def _as_gains(gains: PIDGains | str | None, kind: str, default: str) -> PIDGains
     return gains
 
 
+def _loops(g: PIDGains, n: int) -> tuple[list[PIDTerm], AttitudeLoop, PIDTerm]:
+    """The loops both PIDs share: x, y, z terms (x and y with the shared xy gains), the attitude
+    loop, and the yaw (or yaw-rate) term."""
+    translation = [PIDTerm(g.kp_xy, g.ki_xy, g.kd_xy, n), PIDTerm(g.kp_xy, g.ki_xy, g.kd_xy, n), PIDTerm(g.kp_z, g.ki_z, g.kd_z, n)]
+    return translation, AttitudeLoop(g.kp_rp, g.ki_rp, g.kd_rp, n), PIDTerm(g.kp_yaw, g.ki_yaw, g.kd_yaw, n)
+
+
+def _to_motors(command: np.ndarray, yaw_cmd: np.ndarray, attitude: AttitudeLoop, est, dt: float) -> np.ndarray:
+    """Outer-loop commands ``(N, 3)`` (x, y -> tilt setpoints, z -> throttle) and the yaw command,
+    through the attitude loop and the allocation, to motor actions."""
+    roll_sp, pitch_sp = tilt_setpoints(command[:, :2], est.yaw)
+    roll_cmd, pitch_cmd = attitude(roll_sp, pitch_sp, est, dt)
+    delta = np.stack([command[:, 2], roll_cmd, pitch_cmd, yaw_cmd], axis=1)
+    return allocate(delta).astype(np.float32)
+
+
 class PosePID:
     """Batch pose PID. ``gains``: a :class:`PIDGains`, a gains-file path or a shipped name
     (``tuned-pose``, the default, or ``paper-pose``); values may be per-vehicle arrays."""
@@ -45,9 +61,7 @@ class PosePID:
     def reset(self, n: int, dt: float) -> None:
         g = self.gains
         self.n, self.dt = n, float(dt)
-        self.position = [PIDTerm(g.kp_xy, g.ki_xy, g.kd_xy, n), PIDTerm(g.kp_xy, g.ki_xy, g.kd_xy, n), PIDTerm(g.kp_z, g.ki_z, g.kd_z, n)]
-        self.attitude = AttitudeLoop(g.kp_rp, g.ki_rp, g.kd_rp, n)
-        self.yaw = PIDTerm(g.kp_yaw, g.ki_yaw, g.kd_yaw, n)
+        self.position, self.attitude, self.yaw = _loops(g, n)
         self.elapsed = np.zeros(n)
         self.trajectory: TrapezoidalTrajectory | None = None
 
@@ -75,11 +89,8 @@ class PosePID:
         position_error = reference[:, :3] - est.position
         velocity_error = reference_rate[:, :3] - est.velocity
         command = np.stack([pid(position_error[:, k], velocity_error[:, k], self.dt) for k, pid in enumerate(self.position)], axis=1)
-        roll_sp, pitch_sp = tilt_setpoints(command[:, :2], est.yaw)
-        roll_cmd, pitch_cmd = self.attitude(roll_sp, pitch_sp, est, self.dt)
         yaw_cmd = self.yaw(wrap(reference[:, 3] - est.yaw), reference_rate[:, 3] - est.rates[:, 2], self.dt)
-        delta = np.stack([command[:, 2], roll_cmd, pitch_cmd, yaw_cmd], axis=1)
-        return allocate(delta).astype(np.float32)
+        return _to_motors(command, yaw_cmd, self.attitude, est, self.dt)
 
 
 class VelocityPID:
@@ -96,9 +107,7 @@ class VelocityPID:
     def reset(self, n: int, dt: float) -> None:
         g = self.gains
         self.n, self.dt = n, float(dt)
-        self.velocity = [PIDTerm(g.kp_xy, g.ki_xy, g.kd_xy, n), PIDTerm(g.kp_xy, g.ki_xy, g.kd_xy, n), PIDTerm(g.kp_z, g.ki_z, g.kd_z, n)]
-        self.attitude = AttitudeLoop(g.kp_rp, g.ki_rp, g.kd_rp, n)
-        self.yaw_rate = PIDTerm(g.kp_yaw, g.ki_yaw, g.kd_yaw, n)
+        self.velocity, self.attitude, self.yaw_rate = _loops(g, n)
         self.previous_velocity: np.ndarray | None = None
         self.previous_yaw_rate: np.ndarray | None = None
 
@@ -121,11 +130,8 @@ class VelocityPID:
         self.previous_velocity, self.previous_yaw_rate = est.velocity.copy(), yaw_rate.copy()
         error = np.asarray(velocity_sp, dtype=np.float64) - est.velocity
         command = np.stack([pid(error[:, k], -accel[:, k], self.dt) for k, pid in enumerate(self.velocity)], axis=1)
-        roll_sp, pitch_sp = tilt_setpoints(command[:, :2], est.yaw)
-        roll_cmd, pitch_cmd = self.attitude(roll_sp, pitch_sp, est, self.dt)
         yaw_cmd = self.yaw_rate(np.asarray(yaw_rate_sp, dtype=np.float64) - yaw_rate, -yaw_accel, self.dt)
-        delta = np.stack([command[:, 2], roll_cmd, pitch_cmd, yaw_cmd], axis=1)
-        return allocate(delta).astype(np.float32)
+        return _to_motors(command, yaw_cmd, self.attitude, est, self.dt)
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         """As a stand-alone controller: hold zero velocity and zero yaw rate."""

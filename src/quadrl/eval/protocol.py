@@ -17,7 +17,6 @@ from tqdm.auto import tqdm
 from quadrl.controllers.base import Controller, Targets
 from quadrl.envs.core import Failure
 from quadrl.envs.gym_envs import PayloadCourseVectorEnv, WaypointVectorEnv
-from quadrl.envs.tasks import Phase
 from quadrl.eval.metrics import final_errors, mean_ci95, mean_std, settling_time
 from quadrl.sim import state as st
 
