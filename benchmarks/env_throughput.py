@@ -78,7 +78,7 @@ def main() -> None:
 
     single_rate = _rate(single_step, actions[:, 0], args.seconds)
 
-    print(f"| what | steps/s | vehicle-steps/s |\n|---|---|---|")
+    print("| what | steps/s | vehicle-steps/s |\n|---|---|---|")
     print(f"| raw Simulator.step, N={n}, 20 Hz | {sim_rate:,.0f} | {sim_rate * n:,.0f} |")
     print(f"| Waypoint-v0 vector env, N={n} | {vector_rate:,.0f} | {vector_rate * n:,.0f} |")
     print(f"| PayloadCourse-v0 vector env with disturbances, N={n} | {payload_rate:,.0f} | {payload_rate * n:,.0f} |")

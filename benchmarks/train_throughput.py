@@ -16,7 +16,6 @@ import statistics
 import time
 
 import gymnasium
-import numpy as np
 import torch
 
 import quadrl  # noqa: F401
