@@ -235,11 +235,15 @@ class SAC:
         self.critic_opt.step()
 
         new_act, logp = self.actor.sample(obs)
+        # The actor's gradient flows through the critics to the actions only: freezing their
+        # parameters here skips computing weight gradients nobody uses.
+        self.critics.requires_grad_(False)
         q_new = torch.min(self.critics[0](obs, new_act), self.critics[1](obs, new_act))
         actor_loss = (alpha * logp - q_new).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
+        self.critics.requires_grad_(True)
 
         alpha_loss = -(self.log_alpha * (logp.detach() + c.target_entropy)).mean()
         self.alpha_opt.zero_grad(set_to_none=True)
