@@ -12,7 +12,7 @@ from __future__ import annotations
 import io
 import pickle
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -263,7 +263,3 @@ def load_checkpoint(path: Path) -> tuple[TrainState, TrainConfig]:
     buffer.size, buffer.cursor = saved["size"], saved["cursor"]
     state = TrainState(agent=agent, buffer=buffer, env=pickle.loads(payload["env"]), **payload["rest"])
     return state, config
-
-
-def config_dict(config: TrainConfig) -> dict:
-    return asdict(config)
