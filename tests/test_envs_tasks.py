@@ -201,3 +201,24 @@ def test_reset_options_fly_that_exact_vehicle_and_state():
     partial, info = env.reset(seed=1, options={"vehicle": {"d": 7.0}})
     assert info["vehicle"]["d"] == 7.0
     assert 0.1 * 7 - 0.3 <= info["vehicle"]["m"] <= 0.265 * 7 - 0.9  # m drawn within the bounds at d = 7
+
+
+def test_observation_kernel_agrees_with_the_state_conversions(rng):
+    """The environment's fused numba observation kernel restates the Euler and body-velocity
+    conversions of quadrl.sim.state for speed; the two must agree."""
+    from quadrl.envs.observation import Measurement
+
+    n = 50
+    euler = np.column_stack([rng.uniform(-1.4, 1.4, n), rng.uniform(-1.4, 1.4, n), rng.uniform(-3.1, 3.1, n)])
+    state = st.make_state(rng.uniform(-3, 3, (n, 3)), euler, rng.normal(size=(n, 3)), rng.normal(size=(n, 3)))
+    target, target_yaw = rng.uniform(-1, 1, (n, 3)), rng.uniform(-1, 1, n)
+    m = Measurement(n)
+    m.update(state, target, target_yaw)
+    np.testing.assert_allclose(m.obs[:, 0:3], state[:, st.POS] - target, atol=1e-12)
+    np.testing.assert_allclose(m.obs[:, 4:6], euler[:, :2], atol=1e-9)
+    yaw_error = (euler[:, 2] - target_yaw + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(m.obs[:, 3], yaw_error, atol=1e-9)
+    np.testing.assert_allclose(m.obs[:, 6:9], st.body_velocity(state), atol=1e-12)
+    np.testing.assert_allclose(m.obs[:, 9:12], state[:, st.RATES], atol=0)
+    np.testing.assert_allclose(m.tilt_cos, st.tilt_cosine(state), atol=1e-12)
+    np.testing.assert_allclose(m.max_abs_position, np.abs(state[:, st.POS]).max(axis=1), atol=0)

@@ -55,11 +55,6 @@ def evaluation_set(n_vehicles: int = 100, seed: int = EVALUATION_SET_SEED) -> Ev
     return EvaluationSet(vehicles, direction * 1.0, euler)
 
 
-def _tile(eval_set: EvaluationSet, candidates: int) -> Vehicles:
-    v = eval_set.vehicles
-    return Vehicles(*(np.tile(getattr(v, k), candidates) for k in ("d", "r", "L", "m")))
-
-
 def population_gains(controller: str, values: np.ndarray, n_vehicles: int) -> PIDGains:
     """Gains of ``C`` candidates (rows of ``values``, the search-vector order) repeated for each
     of ``n_vehicles`` vehicles: per-row arrays of length ``C * n_vehicles``."""
@@ -93,7 +88,7 @@ def pose_scores(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
     c, v = values.shape[0], len(eval_set)
     n = c * v
     core = _pose_core(n)
-    tiled = _tile(eval_set, c)
+    tiled = Vehicles.concatenate([eval_set.vehicles] * c)
     core.reset(
         np.arange(n),
         {"vehicle": {k: getattr(tiled, k) for k in ("d", "r", "L", "m")},
@@ -140,7 +135,7 @@ def velocity_errors(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
     values = np.atleast_2d(values)
     c, v = values.shape[0], len(eval_set)
     n = c * v
-    sim = Simulator(_tile(eval_set, c), 1.0 / CONTROL_HZ)
+    sim = Simulator(Vehicles.concatenate([eval_set.vehicles] * c), 1.0 / CONTROL_HZ)
     sim.reset(position=np.zeros((n, 3)))
     dt = sim.control_dt
     measurement = Measurement(n)
