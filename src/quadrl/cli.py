@@ -101,6 +101,49 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from quadrl.report.experiments import CONTROLLERS, ReproduceConfig
+    from quadrl.report.reproduce import RetrainConfig, reproduce, reproduce_with_retraining
+
+    config = ReproduceConfig(seed=args.seed, successes=args.successes, max_tests=args.max_tests, map_tests=args.map_tests,
+                             controllers=tuple(c for c in CONTROLLERS if c in (args.controllers or CONTROLLERS)))
+    command = "quadrl " + " ".join(args.argv)
+    if args.retrain:
+        retrain_config = RetrainConfig(preset=args.preset, runs=args.runs, tune_iterations=args.tune_iterations,
+                                       episodes=args.episodes, backend=args.backend, seed=args.seed)
+        print(f"--retrain: tuning both PIDs ({args.tune_iterations} CMA-ES iterations each) and training "
+              f"{args.runs} run(s) of each learned controller (preset {args.preset}) before the experiments. "
+              "With the defaults this takes hours on a small machine; every step resumes where it stopped "
+              "if interrupted.", flush=True)
+        meta = reproduce_with_retraining(config, retrain_config, args.out, progress=not args.quiet, command=command)
+    else:
+        meta = reproduce(config, args.out, progress=not args.quiet, command=command)
+    from quadrl.report import tables
+
+    out = Path(args.out)
+    for name in ("waypoint", "payload"):
+        print(f"\n{name}\n" + tables.markdown(meta["tables"][name]))
+    print(f"\nwrote {out}/report.html, {out}/report.md, {out}/tables/, {out}/figures/ and {out}/experiments/ "
+          f"in {meta['wall_time_s'] / 60:.1f} min")
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from quadrl import controllers
+    from quadrl.render import render_flight, write_gif
+
+    controller = controllers.load(args.controller)
+    frames, row = render_flight(controller, args.task, seed=args.seed, fps=args.fps, disturbances=args.disturbances,
+                                size_px=args.size)
+    write_gif(args.out, frames, args.fps)
+    from quadrl.envs.core import Failure
+
+    outcome = "success" if row["success"] else f"failure ({Failure(row['failure']).label or 'time up'})"
+    print(f"{args.controller} on the {args.task} task, seed {args.seed}: {outcome} after {row['steps']} steps; "
+          f"wrote {args.out} ({len(frames)} frames at {args.fps:g} fps)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadrl",
@@ -152,12 +195,43 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default=None, help="output folder (default results/train/CONTROLLER-PRESET)")
     tr.add_argument("--quiet", action="store_true")
     tr.set_defaults(func=cmd_train)
+
+    from quadrl.report.experiments import CONTROLLERS
+
+    rp = sub.add_parser("reproduce", help="run every experiment of the paper; tables, figures and results/report.html")
+    rp.add_argument("--out", default="results", help="output folder (default results)")
+    rp.add_argument("--seed", type=int, default=0, help="seed of the test vehicles (same seed, same numbers)")
+    rp.add_argument("--successes", type=int, default=100, help="successes per controller and experiment (default 100, the paper's)")
+    rp.add_argument("--max-tests", type=int, default=1000, help="cap on tests per controller and experiment (default 1000)")
+    rp.add_argument("--map-tests", type=int, default=1000, help="tests per controller for each success-rate map (default 1000)")
+    rp.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=None, help="a subset (default: all four)")
+    rp.add_argument("--retrain", action="store_true", help="re-tune the PIDs and re-train the learned controllers first (hours)")
+    rp.add_argument("--preset", default="fast", choices=sorted(PRESETS), help="--retrain: SAC preset (default fast)")
+    rp.add_argument("--runs", type=int, default=10, help="--retrain: training runs per learned controller (default 10, the paper's)")
+    rp.add_argument("--episodes", type=int, default=None, help="--retrain: override the preset's episode count")
+    rp.add_argument("--tune-iterations", type=int, default=1000, help="--retrain: CMA-ES iterations per PID (default 1000)")
+    rp.add_argument("--backend", default="local", choices=("local", "ray"), help="--retrain: local processes or Ray tasks")
+    rp.add_argument("--quiet", action="store_true", help="no progress bars")
+    rp.set_defaults(func=cmd_reproduce)
+
+    rd = sub.add_parser("render", help="animate one flight as a GIF")
+    rd.add_argument("--controller", required=True, choices=controllers.available())
+    rd.add_argument("--task", default="payload", choices=("waypoint", "payload"))
+    rd.add_argument("--seed", type=int, default=0, help="the flight is test 0 of `quadrl evaluate --seed SEED`")
+    rd.add_argument("--disturbances", action=argparse.BooleanOptionalAction, default=None,
+                    help="sensor noise and motor delay (default: the task's experiment setting)")
+    rd.add_argument("--fps", type=float, default=10.0, help="frames per second of flight time (default 10; at most 40)")
+    rd.add_argument("--size", type=int, default=480, help="frame size in pixels (default 480)")
+    rd.add_argument("--out", default="flight.gif", help="GIF to write (default flight.gif)")
+    rd.set_defaults(func=cmd_render)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

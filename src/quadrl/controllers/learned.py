@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from quadrl.controllers.base import Targets
+from quadrl.controllers.gains import PIDGains
 from quadrl.controllers.pose_pid import VelocityPID
 from quadrl.controllers.velocity_commands import velocity_setpoints
 from quadrl.rl.sac import Actor
@@ -37,6 +38,15 @@ def load_actor(path: str | Path) -> tuple[Actor, dict]:
     return actor, {k: v for k, v in saved.items() if k != "actor"}
 
 
+def _trained_gains(metadata: dict) -> PIDGains | None:
+    """The velocity gains a cascade policy was trained with (policy files from before they
+    were recorded used the shipped ``tuned-velocity``: None)."""
+    saved = metadata.get("velocity_gains")
+    if not saved:
+        return None
+    return PIDGains(saved["controller"], saved["gains"], saved.get("trajectory", {}), saved.get("provenance", {}))
+
+
 class LearnedController:
     """A trained actor as a batch controller."""
 
@@ -45,7 +55,7 @@ class LearnedController:
             raise ValueError(f"learned controller {name!r} must be one of {LEARNED}")
         self.name = name
         self.actor, self.metadata = load_actor(policy or shipped_policy_path(name))
-        self.pid = VelocityPID() if name == "cascade" else None
+        self.pid = VelocityPID(_trained_gains(self.metadata)) if name == "cascade" else None
 
     def reset(self, n: int, dt: float) -> None:
         if self.pid is not None:

@@ -60,13 +60,32 @@ def _scalar_info(core: QuadrotorCore, i: int) -> dict[str, Any]:
 class QuadrotorEnv(gymnasium.Env):
     """One vehicle flying a task (the core with ``N = 1``). Subclasses document the task."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"]}
     observation_space = OBSERVATION_SPACE
     action_space = ACTION_SPACE
 
-    def __init__(self, task, config: CoreConfig):
+    def __init__(self, task, config: CoreConfig, render_mode: str | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode = {render_mode!r} must be None or one of {self.metadata['render_modes']}")
+        self.render_mode = render_mode
         self.core = QuadrotorCore(task, 1, config)
         self.metadata = {**self.metadata, "render_fps": config.control_hz}
+        self._renderer = None
+
+    def render(self):
+        """``rgb_array``: the vehicle, its trail and the waypoints as an ``(H, W, 3)`` uint8 array
+        (see :mod:`quadrl.render`); None without a render mode."""
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from quadrl.render import FlightRenderer  # matplotlib only when rendering
+
+            self._renderer = FlightRenderer(self.core, 0)
+        return self._renderer.frame()
+
+    def close(self):
+        self._renderer = None
+        super().close()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None or self.core.episode_rngs[0] is None:
@@ -236,8 +255,9 @@ def _payload_success(terminated, truncated, core: QuadrotorCore):
 class WaypointEnv(QuadrotorEnv):
     __doc__ = _WAYPOINT_DOC
 
-    def __init__(self, mode: str = "train", vehicles: str | None = None, disturbances: bool = False):
-        super().__init__(*_waypoint_setup(mode, vehicles, disturbances))
+    def __init__(self, mode: str = "train", vehicles: str | None = None, disturbances: bool = False,
+                 render_mode: str | None = None):
+        super().__init__(*_waypoint_setup(mode, vehicles, disturbances), render_mode=render_mode)
 
     def _succeeded(self, terminated, truncated):
         return _waypoint_success(terminated, truncated)
@@ -256,8 +276,9 @@ class WaypointVectorEnv(QuadrotorVectorEnv):
 class PayloadCourseEnv(QuadrotorEnv):
     __doc__ = _PAYLOAD_DOC
 
-    def __init__(self, vehicles: str = "payload-experiment", disturbances: bool = True, steps_per_leg: int = 500):
-        super().__init__(*_payload_setup(vehicles, disturbances, steps_per_leg))
+    def __init__(self, vehicles: str = "payload-experiment", disturbances: bool = True, steps_per_leg: int = 500,
+                 render_mode: str | None = None):
+        super().__init__(*_payload_setup(vehicles, disturbances, steps_per_leg), render_mode=render_mode)
 
     def _succeeded(self, terminated, truncated):
         return _payload_success(terminated, truncated, self.core)[0]

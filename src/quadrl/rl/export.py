@@ -1,15 +1,17 @@
 """Ship a trained run as a named controller: copy its ``policy.pt`` into
 ``quadrl/data/policies/NAME.pt`` and write ``NAME.json`` beside it with the run's provenance
 (preset and its values, seed, episodes, steps, wall time, commit, command) and, when given, the
-evaluation summaries that justify it.
+selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training curve and
+``NAME.runs.csv`` those of every run it was selected from.
 
-    .venv/bin/python -m quadrl.rl.export RUN_DIR NAME --command "quadrl train ..."
+    .venv/bin/python -m quadrl.rl.export RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import shutil
 from dataclasses import asdict
 from pathlib import Path
@@ -17,7 +19,7 @@ from pathlib import Path
 import torch
 
 from quadrl.controllers.learned import shipped_policy_path
-from quadrl.io import write_json
+from quadrl.io import write_csv, write_json
 from quadrl.rl.train import load_checkpoint
 from quadrl.tune.cmaes import _git_commit
 
@@ -43,7 +45,18 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     }
     write_json(target.with_suffix(".json"), meta)
     shutil.copyfile(run_dir / "metrics.csv", target.with_suffix(".metrics.csv"))
+    write_csv(target.with_suffix(".runs.csv"), runs_metrics([run_dir] if selection is None else [Path(p).parent for p in selection["policies"]]))
     return target
+
+
+def runs_metrics(run_dirs: list[Path]) -> list[dict]:
+    """Every run's test points in one table with a ``run`` column (the training-curves figure
+    draws the median and the min-max band over the runs)."""
+    rows = []
+    for k, run_dir in enumerate(run_dirs):
+        with open(Path(run_dir) / "metrics.csv", newline="") as f:
+            rows += [{"run": k, **row} for row in csv.DictReader(f)]
+    return rows
 
 
 def main() -> None:
@@ -51,8 +64,10 @@ def main() -> None:
     parser.add_argument("run_dir")
     parser.add_argument("name", choices=("fully-learned", "fixed", "cascade"))
     parser.add_argument("--command", required=True, help="the command that trained it")
+    parser.add_argument("--selection", default=None, help="selection.json of a multi-run training (RUN_DIR: the selected run)")
     args = parser.parse_args()
-    print(ship(args.run_dir, args.name, args.command))
+    selection = json.loads(Path(args.selection).read_text()) if args.selection else None
+    print(ship(args.run_dir, args.name, args.command, selection))
 
 
 if __name__ == "__main__":

@@ -38,6 +38,9 @@ class TrainConfig:
     """Episodes between deterministic test points for the training curves."""
     checkpoint_every: int = 50
     """Episodes between checkpoints."""
+    velocity_gains: str | None = None
+    """``cascade`` only: the velocity PID's gains file; None: the shipped ``tuned-velocity``.
+    The policy file keeps the gains it was trained with."""
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
@@ -47,14 +50,24 @@ class TrainConfig:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 1")
 
 
-def make_env(controller: str, num_envs: int, mode: str = "train", vehicles: str | None = None):
+def velocity_gains_of(config: TrainConfig) -> dict | None:
+    """The velocity PID gains a cascade run trains with, as a gains-file dict (None otherwise)."""
+    if config.controller != "cascade":
+        return None
+    from quadrl.controllers.pose_pid import VelocityPID
+
+    return VelocityPID(config.velocity_gains).gains.to_dict()
+
+
+def make_env(controller: str, num_envs: int, mode: str = "train", vehicles: str | None = None,
+             velocity_gains: str | None = None):
     """The training (or test) environment of a controller."""
     vehicle_set = vehicles or ("fixed" if controller == "fixed" else None)
     env = WaypointVectorEnv(num_envs, mode=mode, vehicles=vehicle_set)
     if controller == "cascade":
         from quadrl.controllers.velocity_commands import VelocityCommandVectorEnv
 
-        env = VelocityCommandVectorEnv(env)
+        env = VelocityCommandVectorEnv(env, velocity_gains)
     return env
 
 
@@ -80,7 +93,7 @@ class TrainState:
 
 def new_state(config: TrainConfig) -> TrainState:
     c = config.sac
-    env = make_env(config.controller, c.num_envs)
+    env = make_env(config.controller, c.num_envs, velocity_gains=config.velocity_gains)
     obs, _ = env.reset(seed=config.seed)
     return TrainState(
         agent=SAC(c, seed=config.seed),
@@ -93,10 +106,11 @@ def new_state(config: TrainConfig) -> TrainState:
     )
 
 
-def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99) -> dict[str, float]:
+def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99,
+                 velocity_gains: str | None = None) -> dict[str, float]:
     """Deterministic flights of the waypoint experiment: success rate, mean return, mean
     discounted return (what SAC maximizes) and mean final position error (m) of the survivors."""
-    env = make_env(controller, n, mode="experiment")
+    env = make_env(controller, n, mode="experiment", velocity_gains=velocity_gains)
     obs, _ = env.reset(seed=seed)
     done = np.zeros(n, bool)
     ret = np.zeros(n)
@@ -156,7 +170,7 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                        "train_return": float(np.mean(state.recent_returns[-20:])) if state.recent_returns else float("nan"),
                        "alpha": state.agent.alpha, "critic_loss": state.losses.get("critic_loss", float("nan")),
                        "elapsed_s": time.perf_counter() - started}
-                row.update(score_policy(state.agent, config.controller, seed=10_000 + config.seed))
+                row.update(score_policy(state.agent, config.controller, seed=10_000 + config.seed, velocity_gains=config.velocity_gains))
                 state.metrics.append(row)
                 log_tensorboard(out, row)
                 bar.set_postfix(ret=f"{row['train_return']:.0f}", test_err=f"{row['test_error']:.3f}", ok=f"{row['test_success']:.0%}")
@@ -174,7 +188,8 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
     if state.episodes >= c.episodes:
         buf = io.BytesIO()
         torch.save({"actor": state.agent.actor.state_dict(), "hidden": list(c.hidden), "controller": config.controller,
-                    "preset": c.preset, "seed": config.seed, "episodes": state.episodes, "wall_time_s": state.wall_time_s}, buf)
+                    "preset": c.preset, "seed": config.seed, "episodes": state.episodes, "wall_time_s": state.wall_time_s,
+                    "velocity_gains": velocity_gains_of(config)}, buf)
         atomic_write_bytes(out / "policy.pt", buf.getvalue())
     return state
 

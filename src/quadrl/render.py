@@ -1,0 +1,155 @@
+"""Pictures of a flight: one vehicle of a :class:`~quadrl.envs.core.QuadrotorCore` drawn in 3-D
+(its plus-shaped frame at its attitude, the rotors to scale, its trail, the waypoints and, on
+the payload course, the phase), and whole flights as GIF animations.
+
+``render_mode="rgb_array"`` on the environments returns :meth:`FlightRenderer.frame`;
+``quadrl render`` writes :func:`render_flight`'s GIF. Drawing uses matplotlib's Agg canvas (no
+display needed) and Pillow (matplotlib's own dependency) writes the GIF.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from quadrl.envs.core import BOX_HALF_WIDTH_M
+from quadrl.envs.tasks import PayloadCourseTask, Phase
+from quadrl.sim import state as st
+
+INCH_M = 0.0254
+ROTOR_COLOURS = ("tab:red", "tab:blue", "tab:blue", "tab:blue")  # motor 1 (body +x) marks the nose
+_CIRCLE = np.linspace(0.0, 2.0 * np.pi, 24)
+
+
+class FlightRenderer:
+    """Draws vehicle ``index`` of ``core`` as an RGB array; keeps the trail between calls."""
+
+    def __init__(self, core, index: int = 0, size_px: int = 480, trail_points: int = 400):
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        if not 0 <= index < core.n:
+            raise ValueError(f"index = {index!r} must be in [0, {core.n - 1}] (the core has {core.n} vehicles)")
+        if size_px < 64:
+            raise ValueError(f"size_px = {size_px!r} must be >= 64")
+        self.core = core
+        self.index = index
+        self.trail_points = int(trail_points)
+        self.trail: list[np.ndarray] = []
+        self._trail_step = -1
+        dpi = 100
+        self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+        self.canvas = FigureCanvasAgg(self.figure)
+        ax = self.figure.add_subplot(projection="3d")
+        half = BOX_HALF_WIDTH_M
+        ax.set(xlim=(-half, half), ylim=(-half, half), zlim=(-half, half), xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
+        ax.set_box_aspect((1, 1, 1))
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+            axis.set_ticks(np.linspace(-half, half, 5))
+        self.ax = ax
+        self._arms = [ax.plot([], [], [], color="0.2", lw=2)[0] for _ in range(2)]
+        self._rotors = [ax.plot([], [], [], color=c, lw=1.5)[0] for c in ROTOR_COLOURS]
+        self._trail_line = ax.plot([], [], [], color="tab:orange", lw=1, alpha=0.8)[0]
+        self._target = ax.plot([], [], [], "x", color="tab:green", ms=9, mew=2)[0]
+        task = core.task
+        if isinstance(task, PayloadCourseTask):
+            for point, label in ((task.PICKUP, "P"), (task.DROP, "D")):
+                ax.scatter(*point, color="tab:purple", s=30)
+                ax.text(*point, f" {label}", color="tab:purple")
+        self._title = ax.set_title("")
+
+    def _body_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """World coordinates of the four arm tips and of the four rotor discs' rims."""
+        i = self.index
+        vehicles = self.core.vehicles
+        arm, radius = float(vehicles.L[i]), float(vehicles.d[i]) * INCH_M / 2.0
+        rotation = st.quaternion_to_matrix(self.core.sim.state[i : i + 1, st.QUAT])[0]
+        position = self.core.sim.state[i, st.POS]
+        # Motors 1..4 at body +x, +y, -x, -y (SPEC 1: the torque allocation's order).
+        tips = arm * np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -1.0, 0]])
+        rim = np.stack([radius * np.cos(_CIRCLE), radius * np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1)
+        rotors = tips[:, None, :] + rim[None, :, :]
+        return position + tips @ rotation.T, position + rotors @ rotation.T
+
+    def frame(self) -> np.ndarray:
+        """The current picture, ``(H, W, 3)`` uint8."""
+        i = self.index
+        core = self.core
+        position = core.sim.state[i, st.POS].copy()
+        step = int(core.steps[i])
+        if step < self._trail_step:  # a new episode
+            self.trail.clear()
+        if step != self._trail_step:
+            self.trail.append(position)
+            self.trail = self.trail[-self.trail_points :]
+            self._trail_step = step
+        tips, rotors = self._body_points()
+        for line, (a, b) in zip(self._arms, ((0, 2), (1, 3))):
+            line.set_data_3d(*np.stack([tips[a], tips[b]], axis=1))
+        for line, rim in zip(self._rotors, rotors):
+            line.set_data_3d(*rim.T)
+        trail = np.array(self.trail)
+        self._trail_line.set_data_3d(*trail.T)
+        self._target.set_data_3d(*core.target_position[i : i + 1].T)
+        title = f"t = {step * core.dt:5.2f} s   m = {core.vehicles.m[i]:.2f} kg   d = {core.vehicles.d[i]:.1f} in"
+        if isinstance(core.task, PayloadCourseTask):
+            phase = Phase(int(core.task.phase[i]))
+            title += f"\n{phase.label.replace('_', ' ')}" + ("   (payload on board)" if phase is Phase.TO_DROP else "")
+        self._title.set_text(title)
+        self.canvas.draw()
+        return np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
+
+
+def write_gif(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
+    """Write ``frames`` as a looping GIF at ``fps`` frames per second (atomically)."""
+    from PIL import Image
+
+    from quadrl.io import atomic_write_bytes
+
+    if not frames:
+        raise ValueError("no frames to write")
+    images = [Image.fromarray(f) for f in frames]
+    buffer = io.BytesIO()
+    images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    return atomic_write_bytes(path, buffer.getvalue())
+
+
+def render_flight(controller, task: str = "payload", *, seed: int = 0, fps: float = 10.0, disturbances: bool | None = None,
+                  size_px: int = 480, max_steps: int | None = None) -> tuple[list[np.ndarray], dict]:
+    """Fly test 0 of ``quadrl evaluate --task TASK --seed SEED`` (the same vehicle and start) and
+    draw it every ``control_hz / fps`` steps, first and last state included. Returns the frames
+    and the flight's row (as ``quadrl evaluate`` would write it)."""
+    from quadrl.controllers.base import Targets
+    from quadrl.eval.protocol import EvaluationConfig, make_vector_env, test_seed
+
+    config = EvaluationConfig(task=task, disturbances=disturbances, seed=seed, successes=1, max_tests=1, batch_size=1)
+    env = make_vector_env(config, 1)
+    core = env.core
+    control_hz = round(1.0 / core.dt)
+    if not 0 < fps <= control_hz:
+        raise ValueError(f"fps = {fps!r} must be in (0, {control_hz}] (the control rate)")
+    stride = max(1, round(control_hz / fps))
+    obs, info = env.reset(seed=[test_seed(seed, 0)])
+    controller.reset(1, core.dt)
+    renderer = FlightRenderer(core, 0, size_px=size_px)
+    frames = [renderer.frame()]
+    previous_target = np.full((1, 3), np.nan)
+    steps = 0
+    while True:
+        target = info["target"]
+        changed = np.any(target != previous_target, axis=1)
+        previous_target = target
+        action = controller.act(obs, Targets(target, core.target_yaw.copy(), changed))
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        done = bool(terminated[0] or truncated[0]) or (max_steps is not None and steps >= max_steps)
+        if done:
+            # The autoreset happens on the next step, so the core still holds the final state.
+            frames.append(renderer.frame())
+            break
+        if steps % stride == 0:
+            frames.append(renderer.frame())
+    row = {"steps": steps, "success": bool(info["is_success"][0]), "failure": int(info["failure"][0])}
+    return frames, row

@@ -1,0 +1,1 @@
+"""The paper's experiments, tables, figures and report (``quadrl reproduce``)."""

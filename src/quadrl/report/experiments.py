@@ -1,0 +1,135 @@
+"""The paper's experiments as one list of jobs: every controller on every experiment (SPEC 8's
+protocol), and per controller a sweep of fresh vehicles for the success-rate maps.
+
+Every controller flies the same test vehicles and start states in an experiment (test ``k`` is
+seeded from ``(seed, k)``), so the controllers are compared on paired tests; the sweeps use
+their own seed, so the maps are drawn from vehicles the tables did not use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from quadrl import controllers
+from quadrl.eval.protocol import EvaluationConfig, EvaluationResult, evaluate
+from quadrl.io import write_csv, write_json
+
+CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
+"""In the paper's order; ``fixed`` is the benchmark trained on the fixed vehicle only."""
+
+LABELS = {"fully-learned": "fully learned", "cascade": "cascade", "pose-pid": "pose PID", "fixed": "fixed-vehicle SAC"}
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    task: str
+    disturbances: bool
+    title: str
+    record_trajectories: bool = False
+
+
+EXPERIMENTS = (
+    Experiment("waypoint", "waypoint", False, "waypoint experiment", record_trajectories=True),
+    Experiment("waypoint-disturbed", "waypoint", True, "waypoint experiment with disturbances"),
+    Experiment("payload", "payload", True, "payload course (with disturbances)", record_trajectories=True),
+    Experiment("payload-undisturbed", "payload", False, "payload course without disturbances"),
+)
+"""The paper's three (waypoint; payload with disturbances; waypoint with disturbances, which
+the paper mentions but does not tabulate) and the undisturbed course its fixed-vehicle result
+needs."""
+
+MAP_EXPERIMENTS = ("waypoint", "payload")
+"""The experiments the paper draws success-rate maps for."""
+
+MAP_SEED_OFFSET = 1_000_003
+"""Map sweeps use seed ``seed + MAP_SEED_OFFSET`` [chosen: far from any seed a user types]."""
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """The budget of ``quadrl reproduce``. The defaults are the paper's protocol."""
+
+    seed: int = 0
+    successes: int = 100
+    """Successes per controller and experiment [paper 5]."""
+    max_tests: int = 1000
+    """Cap on tests per controller and experiment [chosen]."""
+    map_tests: int = 1000
+    """Tests per controller in each map sweep [chosen: ~10 tests under each window]."""
+    batch_size: int = 128
+    controllers: tuple[str, ...] = CONTROLLERS
+    policies: dict = field(default_factory=dict)
+    """Learned controller name -> policy file; absent names use the shipped policy."""
+    pose_gains: str | None = None
+    """Pose PID gains file; None: the shipped tuned gains."""
+
+    def __post_init__(self):
+        for name, lo in (("successes", 1), ("max_tests", 1), ("map_tests", 1), ("batch_size", 1)):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < lo:
+                raise ValueError(f"{name} = {value!r} must be an integer >= {lo}")
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed = {self.seed!r} must be a non-negative integer")
+        unknown = [c for c in self.controllers if c not in CONTROLLERS]
+        if unknown or not self.controllers:
+            raise ValueError(f"controllers = {list(self.controllers)!r}: choose one or more of {list(CONTROLLERS)}")
+        if self.max_tests < self.successes:
+            raise ValueError(f"max_tests = {self.max_tests} must be >= successes = {self.successes}")
+
+    def load(self, name: str):
+        """The controller ``name`` with this configuration's policies and gains."""
+        if name == "pose-pid":
+            return controllers.load(name, gains=self.pose_gains)
+        return controllers.load(name, policy=self.policies.get(name))
+
+
+@dataclass
+class Results:
+    """Everything the tables and figures are made of."""
+
+    experiments: dict = field(default_factory=dict)
+    """``(controller, experiment name) -> EvaluationResult``."""
+    maps: dict = field(default_factory=dict)
+    """``(controller, experiment name) -> EvaluationResult`` of the map sweeps."""
+
+    def summary(self, controller: str, experiment: str) -> dict | None:
+        result = self.experiments.get((controller, experiment))
+        return None if result is None else result.summary
+
+
+def _experiment_config(config: ReproduceConfig, experiment: Experiment) -> EvaluationConfig:
+    return EvaluationConfig(task=experiment.task, disturbances=experiment.disturbances, successes=config.successes,
+                            max_tests=config.max_tests, batch_size=config.batch_size, seed=config.seed,
+                            record_trajectories=experiment.record_trajectories)
+
+
+def _map_config(config: ReproduceConfig, experiment: Experiment) -> EvaluationConfig:
+    return EvaluationConfig(task=experiment.task, disturbances=experiment.disturbances, successes=config.map_tests,
+                            max_tests=config.map_tests, batch_size=config.batch_size, seed=config.seed + MAP_SEED_OFFSET)
+
+
+def run_experiments(config: ReproduceConfig, out, *, progress: bool = True) -> Results:
+    """Fly every job, writing ``out/experiments/CONTROLLER/EXPERIMENT/{tests.csv,summary.json}``
+    and ``out/experiments/CONTROLLER/map-EXPERIMENT/...`` as each finishes."""
+    by_name = {e.name: e for e in EXPERIMENTS}
+    jobs = [(c, e, False) for c in config.controllers for e in EXPERIMENTS]
+    jobs += [(c, by_name[name], True) for c in config.controllers for name in MAP_EXPERIMENTS]
+    results = Results()
+    loaded = {}
+    bar = tqdm(jobs, desc="reproduce", unit="experiment", disable=not progress)
+    for controller_name, experiment, is_map in bar:
+        label = f"{controller_name} {'map ' if is_map else ''}{experiment.name}"
+        bar.set_postfix_str(label)
+        controller = loaded.setdefault(controller_name, config.load(controller_name))
+        evaluation = (_map_config if is_map else _experiment_config)(config, experiment)
+        result: EvaluationResult = evaluate(controller, evaluation, progress=False)
+        result.summary["experiment"] = experiment.name
+        folder = out / "experiments" / controller_name / (f"map-{experiment.name}" if is_map else experiment.name)
+        write_csv(folder / "tests.csv", result.rows)
+        write_json(folder / "summary.json", result.summary)
+        (results.maps if is_map else results.experiments)[(controller_name, experiment.name)] = result
+    return results

@@ -1,0 +1,276 @@
+"""``quadrl reproduce``: every experiment of the paper with the shipped controllers (or freshly
+re-tuned and re-trained ones), the tables beside the paper's, the figures and the report.
+
+Writes, under ``out`` (default ``results/``)::
+
+    experiments/CONTROLLER/EXPERIMENT/{tests.csv,summary.json}   one row per test; the summary
+    experiments/CONTROLLER/map-EXPERIMENT/...                    the success-map sweeps
+    tables/{waypoint,payload,waypoint-disturbed,payload-undisturbed}.csv
+    figures/*.png
+    report.md, report.html (self-contained), reproduce.json (what ran, how long, which commit)
+
+The same seed and budget give the same numbers: every test is seeded from ``(seed, k)`` and the
+controllers act deterministically.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import platform
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from quadrl import __version__
+from quadrl.io import atomic_write_bytes, atomic_write_text, write_csv, write_json
+from quadrl.report import document, figures, paper, tables
+from quadrl.report.experiments import EXPERIMENTS, LABELS, ReproduceConfig, Results, run_experiments
+
+LEARNED = ("fully-learned", "cascade", "fixed")
+FIGURE_DPI = 110
+
+
+def read_training_runs(metrics_files: list[Path]) -> list[list[dict]]:
+    """The metrics rows of each run (``metrics.csv`` files, or one ``runs.csv`` with a ``run``
+    column holding several)."""
+    runs: list[list[dict]] = []
+    for path in metrics_files:
+        with open(path, newline="") as f:
+            rows = list(csv.DictReader(f))
+        if rows and "run" in rows[0]:
+            grouped = defaultdict(list)
+            for row in rows:
+                grouped[row["run"]].append(row)
+            runs += [grouped[k] for k in sorted(grouped, key=int)]
+        elif rows:
+            runs.append(rows)
+    return runs
+
+
+def shipped_training_files(name: str) -> list[Path]:
+    """The shipped curves of a learned controller: every run's (``NAME.runs.csv``) where the
+    shipped policy was selected from several, else the selected run's."""
+    from quadrl.controllers.learned import shipped_policy_path
+
+    base = shipped_policy_path(name)
+    for candidate in (base.with_suffix(".runs.csv"), base.with_suffix(".metrics.csv")):
+        if candidate.exists():
+            return [candidate]
+    return []
+
+
+def _save(fig, path: Path) -> str:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=FIGURE_DPI)
+    atomic_write_bytes(path, buffer.getvalue())
+    return path.name
+
+
+def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: Path) -> dict[str, tuple[str, str]]:
+    """Draw every figure the data allows; returns ``key -> (file name, caption)``."""
+    made = {}
+    for experiment in ("waypoint", "payload"):
+        if any(name == experiment for _, name in results.maps):
+            made[f"maps-{experiment}"] = (_save(figures.success_maps(results, experiment), folder / f"success-maps-{experiment}.png"),
+                                         f"Success rate over propeller diameter and mass, {experiment} "
+                                         f"{'experiment' if experiment == 'waypoint' else 'course with disturbances'}.")
+    if any(r.trajectories for (c, e), r in results.experiments.items() if e == "waypoint"):
+        made["position"] = (_save(figures.waypoint_position(results), folder / "waypoint-position.png"),
+                            "Position over time of the successful waypoint flights (target at the origin).")
+        made["attitude"] = (_save(figures.waypoint_attitude(results), folder / "waypoint-attitude.png"),
+                            "Roll, pitch and yaw over time of the successful waypoint flights.")
+    if any(curves.values()):
+        made["training"] = (_save(figures.training_curves(curves), folder / "training-curves.png"),
+                            "Training curves of the learned controllers (median over the runs, min-max band).")
+    if any(r.trajectories for (c, e), r in results.experiments.items() if e == "payload"):
+        for plane in ("xy", "xz"):
+            made[f"heatmap-{plane}"] = (_save(figures.payload_heatmaps(results, plane), folder / f"payload-heatmap-{plane}.png"),
+                                        f"Payload course routes, {'seen from above' if plane == 'xy' else 'seen from the side'}.")
+    comparison = tuple(e.name for e in EXPERIMENTS)
+    if any(c == "fixed" for c, _ in results.experiments):
+        made["fixed"] = (_save(figures.fixed_vs_randomized(results, comparison), folder / "fixed-vs-randomized.png"),
+                         "Success rates of the policy trained on the fixed vehicle and of the domain-randomized one.")
+    return made
+
+
+def _provenance(config: ReproduceConfig) -> list[tuple[str, str]]:
+    """One line per controller: where its policy or gains came from."""
+    from quadrl.controllers.learned import shipped_policy_path
+
+    lines = []
+    for name in config.controllers:
+        if name == "pose-pid":
+            lines.append((LABELS[name], f"gains `{config.pose_gains or 'tuned-pose (shipped)'}`"))
+            continue
+        policy = Path(config.policies.get(name) or shipped_policy_path(name))
+        meta_file = policy.with_suffix(".json")
+        if meta_file.exists():
+            meta = json.loads(meta_file.read_text())
+            lines.append((LABELS[name], f"`{policy.name}`: preset {meta.get('preset')}, best of {meta.get('runs', 1)} run(s), "
+                                        f"{meta.get('episodes')} episodes, {meta.get('wall_time_s', 0) / 60:.0f} min of training"))
+        else:
+            lines.append((LABELS[name], f"`{policy}`"))
+    return lines
+
+
+def _fixed_text(results: Results) -> str:
+    published = paper.FIXED_VEHICLE_RUNS
+    text = (f"The paper trained {published['runs']} runs on the fixed vehicle alone: {published['complete_disturbed']} of them complete "
+            f"the payload course with disturbances, {published['complete_undisturbed']} without. ")
+    parts = []
+    for name in ("fixed", "fully-learned"):
+        disturbed, clean = results.summary(name, "payload"), results.summary(name, "payload-undisturbed")
+        if disturbed and clean:
+            parts.append(f"our {LABELS[name]} policy completes {disturbed['success_rate']:.1%} of the courses with disturbances "
+                         f"and {clean['success_rate']:.1%} without")
+    return text + ("; ".join(parts).capitalize() + "." if parts else "")
+
+
+def build_report(config: ReproduceConfig, results: Results, made: dict, meta: dict) -> document.Report:
+    def figs(*keys):
+        return [made[k] for k in keys if k in made]
+
+    command = meta["command"]
+    preamble = [
+        ("command", f"`{command}`"), ("wall time", f"{meta['wall_time_s'] / 60:.1f} min on {meta['machine']}"),
+        ("commit", f"`{meta['commit']}`"), ("quadrl", meta["quadrl"]),
+        ("protocol", f"until {config.successes} successes or {config.max_tests} tests per controller and experiment, seed {config.seed}; "
+                     f"maps from {config.map_tests} further tests per controller"),
+    ] + _provenance(config)
+    sections = [
+        document.Section("Waypoint experiment", "Ours beside the paper's (Table 8): success rate; settling time and final "
+                         "errors as mean (standard deviation) over the successful flights. No disturbances, as in the paper.",
+                         tables.waypoint_rows(results), figs("maps-waypoint", "position", "attitude")),
+        document.Section("Payload course", "Ours beside the paper's (Table 9): success rate with sensor noise and motor delay; "
+                         "completion time as mean ± 95% confidence half-width over the successful flights.",
+                         tables.payload_rows(results), figs("maps-payload", "heatmap-xy", "heatmap-xz")),
+        document.Section("Beyond the paper's tables", "The waypoint experiment with disturbances (the paper reports it "
+                         "without) and the payload course without them.",
+                         tables.waypoint_rows(results, "waypoint-disturbed", with_paper=False)
+                         + tables.payload_rows(results, "payload-undisturbed", with_paper=False)),
+        document.Section("Fixed vehicle vs. domain randomization", _fixed_text(results), None, figs("fixed")),
+        document.Section("Training", "Test points of the training runs of each shipped learned controller.", None, figs("training")),
+        document.Section("Files", "Per-test rows: `experiments/CONTROLLER/EXPERIMENT/tests.csv`; summaries beside them; "
+                         "tables: `tables/*.csv`; figures: `figures/*.png`; what ran: `reproduce.json`."),
+    ]
+    return document.Report("quadrl: the paper's experiments, reproduced", preamble, sections)
+
+
+def _git_commit() -> str:
+    from quadrl.tune.cmaes import _git_commit as commit
+
+    return commit()
+
+
+def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "results", *, progress: bool = True,
+              command: str = "quadrl reproduce", curves: dict[str, list[list[dict]]] | None = None) -> dict:
+    """Run the experiments and write the tables, figures and report; returns ``reproduce.json``'s
+    content. ``curves``: the training runs' metrics per learned controller (default: the
+    shipped ones)."""
+    out = Path(out)
+    started = time.perf_counter()
+    results = run_experiments(config, out, progress=progress)
+    table_rows = {
+        "waypoint": tables.waypoint_rows(results), "payload": tables.payload_rows(results),
+        "waypoint-disturbed": tables.waypoint_rows(results, "waypoint-disturbed", with_paper=False),
+        "payload-undisturbed": tables.payload_rows(results, "payload-undisturbed", with_paper=False),
+    }
+    for name, rows in table_rows.items():
+        write_csv(out / "tables" / f"{name}.csv", rows)
+    if curves is None:
+        curves = {n: read_training_runs(shipped_training_files(n)) for n in LEARNED if n in config.controllers and n not in config.policies}
+    made = make_figures(results, curves, out / "figures")
+    meta = {
+        "command": command, "config": asdict(config), "commit": _git_commit(), "quadrl": __version__,
+        "machine": f"{platform.machine()}, {_cpu_count()} cores", "wall_time_s": time.perf_counter() - started,
+        "figures": [name for name, _ in made.values()], "tables": table_rows,
+        "summaries": {f"{c}/{e}": r.summary for (c, e), r in results.experiments.items()},
+    }
+    report = build_report(config, results, made, meta)
+    atomic_write_text(out / "report.md", document.markdown(report))
+    atomic_write_text(out / "report.html", document.html_page(report, out / "figures"))
+    meta["wall_time_s"] = time.perf_counter() - started
+    write_json(out / "reproduce.json", meta)
+    return meta
+
+
+def _cpu_count() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class RetrainConfig:
+    """``quadrl reproduce --retrain``: the paper's whole pipeline before the experiments."""
+
+    preset: str = "fast"
+    runs: int = 10
+    """Training runs per learned controller; the best is selected [paper 5]."""
+    tune_iterations: int = 1000
+    episodes: int | None = None
+    """Override the preset's episode count (for quick looks; the preset's by default)."""
+    backend: str = "local"
+    seed: int = 0
+    selection_tests: int = 100
+
+    def __post_init__(self):
+        from quadrl.rl.runs import BACKENDS
+        from quadrl.rl.sac import PRESETS
+
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset = {self.preset!r} is unknown; choose one of {sorted(PRESETS)}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend = {self.backend!r} must be one of {BACKENDS}")
+        for name in ("runs", "tune_iterations", "selection_tests"):
+            if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be an integer >= 1")
+        if self.episodes is not None and (not isinstance(self.episodes, int) or self.episodes < 1):
+            raise ValueError(f"episodes = {self.episodes!r} must be an integer >= 1 or None")
+
+
+def retrain(retrain_config: RetrainConfig, out: str | Path, *, progress: bool = True) -> tuple[dict, str, dict]:
+    """Tune both PIDs, then train and select every learned controller (the cascade over the
+    freshly tuned velocity PID). Each step resumes from its checkpoints, so an interrupted
+    ``--retrain`` picks up where it stopped. Returns the selected policies, the pose gains file
+    and the training curves."""
+    from quadrl.rl.runs import run_all, select_best
+    from quadrl.rl.sac import preset
+    from quadrl.rl.train import TrainConfig
+    from quadrl.tune.cmaes import TuneConfig, checkpoint_path, tune
+
+    out = Path(out)
+    c = retrain_config
+    gains = {}
+    for controller in ("pose-pid", "velocity-pid"):
+        path = out / "gains" / f"{controller}.json"
+        # A finished tuning keeps its checkpoint; resuming it runs no further iterations.
+        tune(TuneConfig(controller=controller, iterations=c.tune_iterations, seed=c.seed + 1), path,
+             resume=checkpoint_path(path).exists(), progress=progress)
+        gains[controller] = str(path)
+    overrides = {"episodes": c.episodes} if c.episodes else {}
+    policies, curves = {}, {}
+    for controller in LEARNED:
+        folder = out / "train" / controller
+        config = TrainConfig(controller=controller, sac=preset(c.preset, **overrides), seed=c.seed,
+                             velocity_gains=gains["velocity-pid"] if controller == "cascade" else None)
+        if progress:
+            print(f"training {controller}: {c.runs} run(s), preset {c.preset} ({c.backend})", flush=True)
+        files = run_all(config, c.runs, folder, backend=c.backend, resume=True)
+        selection = select_best(controller, files, tests=c.selection_tests, out=folder)
+        policies[controller] = selection["selected_policy"]
+        curves[controller] = read_training_runs(sorted(folder.glob("run-*/metrics.csv")))
+    return policies, gains["pose-pid"], curves
+
+
+def reproduce_with_retraining(config: ReproduceConfig, retrain_config: RetrainConfig, out: str | Path = "results", *,
+                              progress: bool = True, command: str = "quadrl reproduce --retrain") -> dict:
+    policies, pose_gains, curves = retrain(retrain_config, Path(out) / "retrain", progress=progress)
+    config = replace(config, policies={**config.policies, **policies}, pose_gains=pose_gains)
+    meta = reproduce(config, out, progress=progress, command=command, curves=curves)
+    meta["retrain"] = asdict(retrain_config)
+    write_json(Path(out) / "reproduce.json", meta)
+    return meta

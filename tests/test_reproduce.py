@@ -1,0 +1,205 @@
+"""``quadrl reproduce`` on a tiny budget: every file it promises, tables beside the paper's, the
+same numbers for the same seed, and a report page that a real browser renders."""
+
+import csv
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from quadrl.cli import main
+from quadrl.eval.protocol import EvaluationConfig, EvaluationResult
+from quadrl.report import tables
+from quadrl.report.experiments import CONTROLLERS, EXPERIMENTS, MAP_EXPERIMENTS, ReproduceConfig, Results, run_experiments
+from quadrl.report.figures import wilson_interval
+
+FIGURES = (
+    "success-maps-waypoint.png", "success-maps-payload.png", "waypoint-position.png", "waypoint-attitude.png",
+    "training-curves.png", "payload-heatmap-xy.png", "payload-heatmap-xz.png", "fixed-vs-randomized.png",
+)
+
+
+@pytest.fixture(scope="module")
+def tiny_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    code = main(["reproduce", "--successes", "2", "--max-tests", "3", "--map-tests", "4", "--out", str(out), "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_reproduce_writes_every_file(tiny_report):
+    out = tiny_report
+    for controller in CONTROLLERS:
+        for experiment in [e.name for e in EXPERIMENTS] + [f"map-{e}" for e in MAP_EXPERIMENTS]:
+            folder = out / "experiments" / controller / experiment
+            with open(folder / "tests.csv", newline="") as f:
+                rows = list(csv.DictReader(f))
+            summary = json.loads((folder / "summary.json").read_text())
+            assert len(rows) == summary["tests"] >= 1
+            if experiment.startswith("map-"):
+                assert summary["tests"] == 4  # a sweep flies exactly --map-tests vehicles
+            else:
+                assert summary["successes"] <= 2 and summary["tests"] <= 3
+    for name in ("waypoint", "payload", "waypoint-disturbed", "payload-undisturbed"):
+        assert (out / "tables" / f"{name}.csv").stat().st_size > 0
+    for name in FIGURES:
+        assert (out / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    meta = json.loads((out / "reproduce.json").read_text())
+    assert sorted(meta["figures"]) == sorted(FIGURES)
+    assert meta["config"]["successes"] == 2 and meta["wall_time_s"] > 0
+    markdown = (out / "report.md").read_text()
+    for name in FIGURES:
+        assert f"figures/{name}" in markdown
+
+
+def test_tables_stand_beside_the_papers(tiny_report):
+    with open(tiny_report / "tables" / "payload.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    by_key = {(r["controller"], r["metric"]): r for r in rows}
+    row = by_key[("fully learned", "success rate")]
+    assert row["paper"] == "65.8%"
+    ours = float(row["ours_value"])
+    assert float(row["difference_value"]) == pytest.approx((ours - 0.658) * 100)
+    assert by_key[("pose PID", "completion time (s)")]["paper"] == "25.319 ± 1.250"
+    assert by_key[("fixed-vehicle SAC", "success rate")]["paper"] == "-"  # the paper has no such figure
+    with open(tiny_report / "tables" / "waypoint.csv", newline="") as f:
+        metrics = {(r["controller"], r["metric"]) for r in csv.DictReader(f)}
+    assert ("cascade", "settling time (s)") in metrics and ("pose PID", "vertical error (m)") in metrics
+
+
+def _fake_result(controller: str, task: str, successes: int, tests: int, completion: float = math.nan) -> EvaluationResult:
+    summary = {
+        "success_rate": successes / tests, "successes": successes, "tests": tests,
+        "settling_time_mean": 6.0, "settling_time_std": 1.0, "horizontal_error_mean": 0.03, "horizontal_error_std": 0.01,
+        "vertical_error_mean": 0.01, "vertical_error_std": 0.005,
+        "completion_time_mean": completion, "completion_time_ci95": 0.5,
+    }
+    return EvaluationResult(controller, EvaluationConfig(task=task), [], summary)
+
+
+def test_table_differences_on_hand_made_summaries():
+    results = Results(experiments={
+        ("fully-learned", "waypoint"): _fake_result("fully-learned", "waypoint", 95, 100),
+        ("cascade", "payload"): _fake_result("cascade", "payload", 50, 100, completion=12.0),
+    })
+    waypoint = {r["metric"]: r for r in tables.waypoint_rows(results)}
+    assert waypoint["success rate"]["ours"] == "95.0% (95 of 100)"
+    assert waypoint["success rate"]["difference"] == "-5.0 pp"  # against the paper's 100%
+    assert waypoint["settling time (s)"]["difference"] == "-0.21"  # 6.00 - 6.21
+    assert waypoint["horizontal error (m)"]["ours"] == "0.030 (0.010)"
+    payload = {r["metric"]: r for r in tables.payload_rows(results)}
+    assert payload["success rate"]["difference"] == "+8.7 pp"  # 50% - 41.3%
+    assert payload["completion time (s)"]["ours"] == "12.000 ± 0.500"
+    assert payload["completion time (s)"]["difference"] == "-1.364"
+    markdown = tables.markdown(tables.payload_rows(results)).splitlines()
+    assert markdown[0] == "| controller | metric | ours | paper | difference |"
+    assert markdown[3].startswith("|  | completion time")  # the controller is named once per group
+
+
+def test_wilson_interval_on_hand_made_counts():
+    lo, hi = wilson_interval(0, 10)
+    assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = wilson_interval(50, 100)
+    assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)
+
+
+def test_same_seed_same_numbers(tmp_path):
+    config = ReproduceConfig(controllers=("pose-pid",), successes=3, max_tests=4, map_tests=3, seed=5)
+    first = run_experiments(config, tmp_path / "a", progress=False)
+    second = run_experiments(config, tmp_path / "b", progress=False)
+    for key in first.experiments:
+        assert first.experiments[key].rows == second.experiments[key].rows
+    assert (tmp_path / "a/experiments/pose-pid/payload/tests.csv").read_text() == (tmp_path / "b/experiments/pose-pid/payload/tests.csv").read_text()
+    other = run_experiments(ReproduceConfig(controllers=("pose-pid",), successes=3, max_tests=4, map_tests=3, seed=6), tmp_path / "c", progress=False)
+    assert other.experiments[("pose-pid", "waypoint")].rows[0]["d"] != first.experiments[("pose-pid", "waypoint")].rows[0]["d"]
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"successes": 0}, "successes"), ({"map_tests": -1}, "map_tests"), ({"controllers": ("pid",)}, "controllers"),
+    ({"successes": 10, "max_tests": 5}, "max_tests"), ({"seed": -1}, "seed"),
+])
+def test_bad_reproduce_config(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        ReproduceConfig(**kwargs)
+
+
+def _chromium() -> str:
+    """Debian's Chromium: found on PATH, else installed with apt-get where we are root."""
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(name):
+            return shutil.which(name)
+    if os.geteuid() != 0 or not shutil.which("apt-get"):
+        pytest.skip("headless Chromium is not installed and cannot be installed here (needs root and apt-get): "
+                    "`apt-get install chromium` to run this check")
+    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+    install = subprocess.run(["apt-get", "install", "-y", "-q", "--no-install-recommends", "chromium"], env=env,
+                             capture_output=True, text=True)
+    if install.returncode != 0:
+        update = subprocess.run(["apt-get", "update", "-q"], env=env, capture_output=True, text=True)
+        install = subprocess.run(["apt-get", "install", "-y", "-q", "--no-install-recommends", "chromium"], env=env,
+                                 capture_output=True, text=True)
+        if install.returncode != 0:
+            pytest.skip(f"could not install Chromium with apt-get: {(update.stderr + install.stderr).strip()[-300:]}")
+    return shutil.which("chromium")
+
+
+def test_report_renders_in_headless_chromium(tiny_report):
+    browser = _chromium()
+    page = tiny_report / "report.html"
+    done = subprocess.run(
+        [browser, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
+         "--disable-background-networking", "--virtual-time-budget=10000", "--dump-dom", page.as_uri()],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    body = re.search(r"<body([^>]*)>", done.stdout)
+    assert body, "Chromium returned no page"
+    attributes = dict(re.findall(r'(data-[\w-]+)="(\d+)"', body.group(1)))
+    assert attributes == {"data-figures": str(len(FIGURES)), "data-figures-decoded": str(len(FIGURES)), "data-errors": "0"}
+    assert "65.8%" in done.stdout and "Waypoint experiment" in done.stdout
+    assert "src=\"figures/" not in done.stdout  # figures are inline: the page stands alone
+
+
+def test_retrain_pipeline_on_a_tiny_budget(tmp_path):
+    """--retrain: both tunings, two runs of each learned controller, the selection, then the
+    experiments flown with what was just made (the cascade over the re-tuned velocity PID)."""
+    from quadrl.controllers.learned import LearnedController
+    from quadrl.report.reproduce import RetrainConfig, reproduce_with_retraining
+
+    retrain = RetrainConfig(runs=2, episodes=2, tune_iterations=2, selection_tests=2)
+    config = ReproduceConfig(successes=1, max_tests=2, map_tests=2)
+    meta = reproduce_with_retraining(config, retrain, tmp_path, progress=False)
+    made = tmp_path / "retrain"
+    for controller in ("pose-pid", "velocity-pid"):
+        gains = json.loads((made / "gains" / f"{controller}.json").read_text())
+        assert gains["provenance"]["iterations"] == 2
+    for controller in ("fully-learned", "cascade", "fixed"):
+        selection = json.loads((made / "train" / controller / "selection.json").read_text())
+        assert len(selection["policies"]) == 2
+        assert meta["config"]["policies"][controller] == selection["selected_policy"]
+    cascade = LearnedController("cascade", meta["config"]["policies"]["cascade"])
+    retuned = json.loads((made / "gains" / "velocity-pid.json").read_text())["gains"]
+    assert cascade.pid.gains.gains == pytest.approx(retuned)
+    assert meta["config"]["pose_gains"] == str(made / "gains" / "pose-pid.json")
+    assert meta["retrain"]["runs"] == 2
+    assert (tmp_path / "report.html").exists() and "training-curves.png" in meta["figures"]
+
+
+def test_bad_retrain_config():
+    from quadrl.report.reproduce import RetrainConfig
+
+    with pytest.raises(ValueError, match="preset"):
+        RetrainConfig(preset="slow")
+    with pytest.raises(ValueError, match="runs"):
+        RetrainConfig(runs=0)
+
+
+def test_wilson_interval_stays_within_zero_and_one():
+    for tests in (1, 2, 7, 100, 1000):
+        for successes in (0, tests):
+            lo, hi = wilson_interval(successes, tests)
+            assert 0.0 <= lo <= successes / tests <= hi <= 1.0
