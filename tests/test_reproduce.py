@@ -203,3 +203,28 @@ def test_wilson_interval_stays_within_zero_and_one():
         for successes in (0, tests):
             lo, hi = wilson_interval(successes, tests)
             assert 0.0 <= lo <= successes / tests <= hi <= 1.0
+
+
+def test_resume_reuses_finished_experiments_and_redoes_changed_ones(tmp_path):
+    config = ReproduceConfig(controllers=("pose-pid",), successes=2, max_tests=3, map_tests=3)
+    first = run_experiments(config, tmp_path, progress=False)
+    marker = tmp_path / "experiments/pose-pid/payload/summary.json"
+    before = marker.stat().st_mtime_ns
+    (tmp_path / "experiments/pose-pid/waypoint-disturbed/summary.json").unlink()  # as if interrupted there
+    again = run_experiments(config, tmp_path, progress=False, resume=True)
+    assert marker.stat().st_mtime_ns == before  # reused, not flown again
+    def same(a, b):  # NaN (undefined metric) equals NaN here
+        return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+
+    for key, result in first.experiments.items():
+        for old, new in zip(result.rows, again.experiments[key].rows, strict=True):
+            assert old.keys() == new.keys() and all(same(old[k], new[k]) for k in old)
+        assert again.experiments[key].summary["success_rate"] == result.summary["success_rate"]
+    flights = first.experiments[("pose-pid", "waypoint")].trajectories
+    reloaded = again.experiments[("pose-pid", "waypoint")].trajectories
+    assert [f["success"] for f in reloaded] == [f["success"] for f in flights]
+    assert reloaded[0]["position"] == pytest.approx(flights[0]["position"], abs=1e-6)
+    # Other gains: nothing may be reused.
+    changed = ReproduceConfig(controllers=("pose-pid",), successes=2, max_tests=3, map_tests=3, pose_gains="paper-pose")
+    run_experiments(changed, tmp_path, progress=False, resume=True)
+    assert marker.stat().st_mtime_ns != before

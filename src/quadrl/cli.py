@@ -113,11 +113,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                                        episodes=args.episodes, backend=args.backend, seed=args.seed)
         print(f"--retrain: tuning both PIDs ({args.tune_iterations} CMA-ES iterations each) and training "
               f"{args.runs} run(s) of each learned controller (preset {args.preset}) before the experiments. "
-              "With the defaults this takes hours on a small machine; every step resumes where it stopped "
-              "if interrupted.", flush=True)
-        meta = reproduce_with_retraining(config, retrain_config, args.out, progress=not args.quiet, command=command)
+              "With the defaults this takes hours (fast preset: about 15 min per run per core, so about 4 h "
+              "on 2 cores, plus 30 min of tuning); every step resumes where it stopped if interrupted.", flush=True)
+        meta = reproduce_with_retraining(config, retrain_config, args.out, progress=not args.quiet, command=command,
+                                         resume=args.resume)
     else:
-        meta = reproduce(config, args.out, progress=not args.quiet, command=command)
+        meta = reproduce(config, args.out, progress=not args.quiet, command=command, resume=args.resume)
     from quadrl.report import tables
 
     out = Path(args.out)
@@ -198,13 +199,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     from quadrl.report.experiments import CONTROLLERS
 
-    rp = sub.add_parser("reproduce", help="run every experiment of the paper; tables, figures and results/report.html")
+    rp = sub.add_parser(
+        "reproduce", help="run every experiment of the paper; tables, figures and results/report.html",
+        description="Fly every controller through every experiment of the paper (SPEC 8) and write per-test CSV, "
+                    "summary JSON, the tables beside the paper's, the figures, report.md and a self-contained "
+                    "report.html under --out. About 5 minutes on 2 cores with the shipped controllers.")
     rp.add_argument("--out", default="results", help="output folder (default results)")
     rp.add_argument("--seed", type=int, default=0, help="seed of the test vehicles (same seed, same numbers)")
     rp.add_argument("--successes", type=int, default=100, help="successes per controller and experiment (default 100, the paper's)")
     rp.add_argument("--max-tests", type=int, default=1000, help="cap on tests per controller and experiment (default 1000)")
     rp.add_argument("--map-tests", type=int, default=1000, help="tests per controller for each success-rate map (default 1000)")
     rp.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=None, help="a subset (default: all four)")
+    rp.add_argument("--resume", action="store_true",
+                    help="reuse the experiments an interrupted run finished (same protocol, policies and gains)")
     rp.add_argument("--retrain", action="store_true", help="re-tune the PIDs and re-train the learned controllers first (hours)")
     rp.add_argument("--preset", default="fast", choices=sorted(PRESETS), help="--retrain: SAC preset (default fast)")
     rp.add_argument("--runs", type=int, default=10, help="--retrain: training runs per learned controller (default 10, the paper's)")

@@ -8,14 +8,18 @@ their own seed, so the maps are drawn from vehicles the tables did not use.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import csv
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from quadrl import controllers
 from quadrl.eval.protocol import EvaluationConfig, EvaluationResult, evaluate
-from quadrl.io import write_csv, write_json
+from quadrl.io import write_csv, write_json, write_npz
 
 CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
 """In the paper's order; ``fixed`` is the benchmark trained on the fixed vehicle only."""
@@ -65,7 +69,7 @@ class ReproduceConfig:
     policies: dict = field(default_factory=dict)
     """Learned controller name -> policy file; absent names use the shipped policy."""
     pose_gains: str | None = None
-    """Pose PID gains file; None: the shipped tuned gains."""
+    """Pose PID gains file or shipped name (``paper-pose``); None: the shipped tuned gains."""
 
     def __post_init__(self):
         for name, lo in (("successes", 1), ("max_tests", 1), ("map_tests", 1), ("batch_size", 1)):
@@ -112,24 +116,87 @@ def _map_config(config: ReproduceConfig, experiment: Experiment) -> EvaluationCo
                             max_tests=config.map_tests, batch_size=config.batch_size, seed=config.seed + MAP_SEED_OFFSET)
 
 
-def run_experiments(config: ReproduceConfig, out, *, progress: bool = True) -> Results:
+def fingerprint(config: ReproduceConfig, name: str) -> str:
+    """What a controller's results depend on besides the protocol: its policy or gains file."""
+    if name == "pose-pid":
+        from quadrl.controllers.gains import shipped_gains_path
+
+        gains = config.pose_gains or "tuned-pose"
+        path = gains if str(gains).endswith(".json") else shipped_gains_path(gains)  # a file or a shipped name
+    else:
+        from quadrl.controllers.learned import shipped_policy_path
+
+        path = config.policies.get(name) or shipped_policy_path(name)
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _parse(value: str):
+    if value in ("True", "False"):
+        return value == "True"
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
+def _save(folder: Path, result: EvaluationResult) -> None:
+    write_csv(folder / "tests.csv", result.rows)
+    if result.trajectories:
+        arrays = {"test": np.array([t["test"] for t in result.trajectories]), "success": np.array([t["success"] for t in result.trajectories]),
+                  "dt": np.array(result.trajectories[0]["dt"])}
+        for k, flight in enumerate(result.trajectories):
+            arrays.update({f"{key}_{k}": flight[key].astype(np.float32) for key in TRAJECTORY_KEYS})
+        write_npz(folder / "trajectories.npz", **arrays)
+    write_json(folder / "summary.json", result.summary)  # last: its presence marks the job done
+
+
+TRAJECTORY_KEYS = ("position", "euler", "error")
+
+
+def _load(folder: Path, controller: str, evaluation: EvaluationConfig, expected_fingerprint: str) -> EvaluationResult | None:
+    """A finished job's result, if ``folder`` holds one made with the same protocol and files."""
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    if summary.get("config") != json.loads(json.dumps(asdict(evaluation))) or summary.get("fingerprint") != expected_fingerprint:
+        return None
+    with open(folder / "tests.csv", newline="") as f:
+        rows = [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    trajectories = []
+    if evaluation.record_trajectories:
+        with np.load(folder / "trajectories.npz") as data:
+            trajectories = [{"test": int(test), "success": bool(ok), "dt": float(data["dt"]),
+                             **{key: data[f"{key}_{k}"].astype(np.float64) for key in TRAJECTORY_KEYS}}
+                            for k, (test, ok) in enumerate(zip(data["test"], data["success"]))]
+    return EvaluationResult(controller, evaluation, rows, summary, trajectories)
+
+
+def run_experiments(config: ReproduceConfig, out, *, progress: bool = True, resume: bool = False) -> Results:
     """Fly every job, writing ``out/experiments/CONTROLLER/EXPERIMENT/{tests.csv,summary.json}``
-    and ``out/experiments/CONTROLLER/map-EXPERIMENT/...`` as each finishes."""
+    (and ``trajectories.npz`` where recorded) and ``out/experiments/CONTROLLER/map-EXPERIMENT/...``
+    as each finishes. ``resume`` reuses the jobs already done with the same protocol and the
+    same policy or gains file, so an interrupted run picks up where it stopped."""
+    out = Path(out)
     by_name = {e.name: e for e in EXPERIMENTS}
     jobs = [(c, e, False) for c in config.controllers for e in EXPERIMENTS]
     jobs += [(c, by_name[name], True) for c in config.controllers for name in MAP_EXPERIMENTS]
     results = Results()
     loaded = {}
+    prints = {name: fingerprint(config, name) for name in config.controllers}
     bar = tqdm(jobs, desc="reproduce", unit="experiment", disable=not progress)
     for controller_name, experiment, is_map in bar:
         label = f"{controller_name} {'map ' if is_map else ''}{experiment.name}"
         bar.set_postfix_str(label)
-        controller = loaded.setdefault(controller_name, config.load(controller_name))
         evaluation = (_map_config if is_map else _experiment_config)(config, experiment)
-        result: EvaluationResult = evaluate(controller, evaluation, progress=False)
-        result.summary["experiment"] = experiment.name
         folder = out / "experiments" / controller_name / (f"map-{experiment.name}" if is_map else experiment.name)
-        write_csv(folder / "tests.csv", result.rows)
-        write_json(folder / "summary.json", result.summary)
+        result = _load(folder, controller_name, evaluation, prints[controller_name]) if resume else None
+        if result is None:
+            controller = loaded.setdefault(controller_name, config.load(controller_name))
+            result = evaluate(controller, evaluation, progress=False)
+            result.summary.update(experiment=experiment.name, fingerprint=prints[controller_name])
+            _save(folder, result)
         (results.maps if is_map else results.experiments)[(controller_name, experiment.name)] = result
     return results

@@ -166,13 +166,15 @@ def _git_commit() -> str:
 
 
 def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "results", *, progress: bool = True,
-              command: str = "quadrl reproduce", curves: dict[str, list[list[dict]]] | None = None) -> dict:
+              command: str = "quadrl reproduce", curves: dict[str, list[list[dict]]] | None = None,
+              resume: bool = False) -> dict:
     """Run the experiments and write the tables, figures and report; returns ``reproduce.json``'s
     content. ``curves``: the training runs' metrics per learned controller (default: the
-    shipped ones)."""
+    shipped ones). ``resume``: reuse the experiments an earlier run finished (same protocol,
+    same policy and gains files)."""
     out = Path(out)
     started = time.perf_counter()
-    results = run_experiments(config, out, progress=progress)
+    results = run_experiments(config, out, progress=progress, resume=resume)
     table_rows = {
         "waypoint": tables.waypoint_rows(results), "payload": tables.payload_rows(results),
         "waypoint-disturbed": tables.waypoint_rows(results, "waypoint-disturbed", with_paper=False),
@@ -267,10 +269,10 @@ def retrain(retrain_config: RetrainConfig, out: str | Path, *, progress: bool = 
 
 
 def reproduce_with_retraining(config: ReproduceConfig, retrain_config: RetrainConfig, out: str | Path = "results", *,
-                              progress: bool = True, command: str = "quadrl reproduce --retrain") -> dict:
+                              progress: bool = True, command: str = "quadrl reproduce --retrain", resume: bool = False) -> dict:
     policies, pose_gains, curves = retrain(retrain_config, Path(out) / "retrain", progress=progress)
     config = replace(config, policies={**config.policies, **policies}, pose_gains=pose_gains)
-    meta = reproduce(config, out, progress=progress, command=command, curves=curves)
+    meta = reproduce(config, out, progress=progress, command=command, curves=curves, resume=resume)
     meta["retrain"] = asdict(retrain_config)
     write_json(Path(out) / "reproduce.json", meta)
     return meta
