@@ -131,3 +131,10 @@ def test_bad_train_inputs(tmp_path):
     train(TrainConfig("fully-learned", TINY, seed=1, checkpoint_every=2), tmp_path / "x", progress=False, stop_after_episodes=2)
     with pytest.raises(ValueError, match="different configuration"):
         train(TrainConfig("fully-learned", replace(TINY, batch_size=32), seed=1), tmp_path / "x", resume=True, progress=False)
+
+
+def test_velocity_gains_only_for_the_cascade(capsys):
+    from quadrl.cli import main
+
+    assert main(["train", "--controller", "fixed", "--velocity-gains", "x.json", "--episodes", "1"]) == 2
+    assert "(--velocity-gains) is for the cascade only, not controller = 'fixed'" in capsys.readouterr().err

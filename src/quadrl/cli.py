@@ -84,7 +84,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from quadrl.rl.train import TrainConfig, train
 
     overrides = {"episodes": args.episodes} if args.episodes else {}
-    config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed)
+    config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed,
+                         velocity_gains=args.velocity_gains)
     out = Path(args.out) if args.out else Path("results") / "train" / f"{args.controller}-{args.preset}"
     if args.runs == 1 and args.backend == "local":
         state = train(config, out, resume=args.resume, progress=not args.quiet)
@@ -192,6 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--runs", type=int, default=1, help="independent runs; more than one selects the best on the payload course")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--backend", default="local", choices=("local", "ray"), help="local processes or Ray tasks")
+    tr.add_argument("--velocity-gains", default=None, help="cascade: the velocity PID's gains file (default: the shipped tuned-velocity)")
     tr.add_argument("--resume", action="store_true", help="continue from the checkpoint(s) in --out")
     tr.add_argument("--out", default=None, help="output folder (default results/train/CONTROLLER-PRESET)")
     tr.add_argument("--quiet", action="store_true")

@@ -48,6 +48,8 @@ class TrainConfig:
         for name in ("test_every", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 1")
+        if self.velocity_gains is not None and self.controller != "cascade":
+            raise ValueError(f"velocity_gains (--velocity-gains) is for the cascade only, not controller = {self.controller!r}")
 
 
 def velocity_gains_of(config: TrainConfig) -> dict | None:
