@@ -14,7 +14,14 @@ import pytest
 from quadrl.cli import main
 from quadrl.eval.protocol import EvaluationConfig, EvaluationResult
 from quadrl.report import tables
-from quadrl.report.experiments import CONTROLLERS, EXPERIMENTS, MAP_EXPERIMENTS, ReproduceConfig, Results, run_experiments
+from quadrl.report.experiments import (
+    CONTROLLERS,
+    EXPERIMENTS,
+    MAP_EXPERIMENTS,
+    ReproduceConfig,
+    Results,
+    run_experiments,
+)
 from quadrl.report.figures import wilson_interval
 
 FIGURES = (

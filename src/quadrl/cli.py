@@ -104,7 +104,11 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from quadrl.report.experiments import CONTROLLERS, ReproduceConfig
-    from quadrl.report.reproduce import RetrainConfig, reproduce, reproduce_with_retraining
+    from quadrl.report.reproduce import (
+        RetrainConfig,
+        reproduce,
+        reproduce_with_retraining,
+    )
 
     config = ReproduceConfig(seed=args.seed, successes=args.successes, max_tests=args.max_tests, map_tests=args.map_tests,
                              controllers=tuple(c for c in CONTROLLERS if c in (args.controllers or CONTROLLERS)))

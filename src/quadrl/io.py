@@ -8,6 +8,7 @@ import io
 import json
 import math
 import os
+import subprocess
 import tempfile
 from pathlib import Path
 from typing import Any, Iterable
@@ -68,3 +69,13 @@ def write_npz(path: str | os.PathLike, **arrays) -> Path:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def git_commit() -> str:
+    """The commit of the quadrl checkout this code runs from (provenance of every result file);
+    ``unknown`` outside a git checkout."""
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"

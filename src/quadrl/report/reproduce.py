@@ -25,9 +25,21 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from quadrl import __version__
-from quadrl.io import atomic_write_bytes, atomic_write_text, write_csv, write_json
+from quadrl.io import (
+    atomic_write_bytes,
+    atomic_write_text,
+    git_commit,
+    write_csv,
+    write_json,
+)
 from quadrl.report import document, figures, paper, tables
-from quadrl.report.experiments import EXPERIMENTS, LABELS, ReproduceConfig, Results, run_experiments
+from quadrl.report.experiments import (
+    EXPERIMENTS,
+    LABELS,
+    ReproduceConfig,
+    Results,
+    run_experiments,
+)
 
 LEARNED = ("fully-learned", "cascade", "fixed")
 FIGURE_DPI = 110
@@ -159,12 +171,6 @@ def build_report(config: ReproduceConfig, results: Results, made: dict, meta: di
     return document.Report("quadrl: the paper's experiments, reproduced", preamble, sections)
 
 
-def _git_commit() -> str:
-    from quadrl.tune.cmaes import _git_commit as commit
-
-    return commit()
-
-
 def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "results", *, progress: bool = True,
               command: str = "quadrl reproduce", curves: dict[str, list[list[dict]]] | None = None,
               resume: bool = False) -> dict:
@@ -186,7 +192,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         curves = {n: read_training_runs(shipped_training_files(n)) for n in LEARNED if n in config.controllers and n not in config.policies}
     made = make_figures(results, curves, out / "figures")
     meta = {
-        "command": command, "config": asdict(config), "commit": _git_commit(), "quadrl": __version__,
+        "command": command, "config": asdict(config), "commit": git_commit(), "quadrl": __version__,
         "machine": f"{platform.machine()}, {_cpu_count()} cores", "wall_time_s": time.perf_counter() - started,
         "figures": [name for name, _ in made.values()], "tables": table_rows,
         "summaries": {f"{c}/{e}": r.summary for (c, e), r in results.experiments.items()},

@@ -19,9 +19,8 @@ from pathlib import Path
 import torch
 
 from quadrl.controllers.learned import shipped_policy_path
-from quadrl.io import write_csv, write_json
+from quadrl.io import git_commit, write_csv, write_json
 from quadrl.rl.train import load_checkpoint
-from quadrl.tune.cmaes import _git_commit
 
 
 def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None) -> Path:
@@ -39,7 +38,7 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     meta = {
         "controller": saved["controller"], "preset": saved["preset"], "sac": asdict(config.sac), "seed": saved["seed"],
         "episodes": state.episodes, "env_steps": state.env_steps, "gradient_steps": state.gradient_steps,
-        "wall_time_s": state.wall_time_s, "commit": _git_commit(), "command": command,
+        "wall_time_s": state.wall_time_s, "commit": git_commit(), "command": command,
         "runs": 1 if selection is None else len(selection["policies"]), "selection": selection,
         "last_test_point": curve[-1] if curve else None,
     }

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import subprocess
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -26,7 +25,7 @@ from tqdm.auto import tqdm
 
 from quadrl import __version__
 from quadrl.controllers.gains import GAIN_NAMES, TRAJECTORY_NAMES, PIDGains, save_gains
-from quadrl.io import atomic_write_bytes, write_csv
+from quadrl.io import atomic_write_bytes, git_commit, write_csv
 from quadrl.tune import fitness
 
 # [paper 4.1.1, SPEC 6] Search bounds, in the search-vector order of GAIN_NAMES (+ T_e, r_t).
@@ -154,14 +153,6 @@ class PopulationScorer:
             self.pool.shutdown()
 
 
-def _git_commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def checkpoint_path(out: Path) -> Path:
     return out.with_name(out.stem + ".checkpoint.pkl")
 
@@ -225,7 +216,7 @@ def tune(config: TuneConfig, out: str | Path, *, resume: bool = False, progress:
             "vehicles": config.vehicles, "evaluation_set_seed": fitness.EVALUATION_SET_SEED,
             "best_fitness": float(es.result.fbest), "start": dict(zip(names, start_values(config.controller).tolist())),
             "wall_time_s": history[-1]["elapsed_s"] if history else 0.0,
-            "commit": _git_commit(), "quadrl_version": __version__, "cma_version": cma.__version__,
+            "commit": git_commit(), "quadrl_version": __version__, "cma_version": cma.__version__,
             "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         },
     )
