@@ -51,7 +51,7 @@ def test_reproduce_writes_every_file(tiny_report):
                 assert summary["tests"] == 4  # a sweep flies exactly --map-tests vehicles
             else:
                 assert summary["successes"] <= 2 and summary["tests"] <= 3
-    for name in ("waypoint", "payload", "waypoint-disturbed", "payload-undisturbed"):
+    for name in ("waypoint", "payload", "waypoint-disturbed", "payload-undisturbed", "failures"):
         assert (out / "tables" / f"{name}.csv").stat().st_size > 0
     for name in FIGURES:
         assert (out / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -56,7 +56,7 @@ def _time_series(results: Results, experiment: str, key: str, labels: tuple[str,
     names = [c for c in _controllers(results, experiment) if results.experiments[(c, experiment)].trajectories]
     fig = Figure(figsize=(11, 2.3 * len(names) + 0.6), layout="constrained")
     axes = fig.subplots(len(names), 3, squeeze=False, sharex=True, sharey=True)
-    for row, name in zip(axes, names):
+    for r, (row, name) in enumerate(zip(axes, names)):
         flights = _successful_trajectories(results, name, experiment)
         for k, ax in enumerate(row):
             for flight in flights:
@@ -66,7 +66,7 @@ def _time_series(results: Results, experiment: str, key: str, labels: tuple[str,
             ax.set_yticks([-1.0, -0.1, 0.0, 0.1, 1.0], ["-1", "-0.1", "0", "0.1", "1"])
             ax.axhline(0.0, color="0.3", lw=0.6)
             ax.grid(True, alpha=0.3)
-            if row is axes[0]:
+            if r == 0:
                 ax.set_title(labels[k])
         row[0].set_ylabel(f"{LABELS[name]}\n({len(flights)} flights) {unit}")
     for ax in axes[-1]:

@@ -163,6 +163,8 @@ def build_report(config: ReproduceConfig, results: Results, made: dict, meta: di
                          "without) and the payload course without them.",
                          tables.waypoint_rows(results, "waypoint-disturbed", with_paper=False)
                          + tables.payload_rows(results, "payload-undisturbed", with_paper=False)),
+        document.Section("Failures", "Tests flown, successes and failures by reason (leaving the 4 m box, tilting past 90 degrees, "
+                         "a leg's 12.5 s running out) in every experiment.", tables.failure_rows(results)),
         document.Section("Fixed vehicle vs. domain randomization", _fixed_text(results), None, figs("fixed")),
         document.Section("Training", "Test points of the training runs of each shipped learned controller.", None, figs("training")),
         document.Section("Files", "Per-test rows: `experiments/CONTROLLER/EXPERIMENT/tests.csv`; summaries beside them; "
@@ -185,6 +187,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         "waypoint": tables.waypoint_rows(results), "payload": tables.payload_rows(results),
         "waypoint-disturbed": tables.waypoint_rows(results, "waypoint-disturbed", with_paper=False),
         "payload-undisturbed": tables.payload_rows(results, "payload-undisturbed", with_paper=False),
+        "failures": tables.failure_rows(results),
     }
     for name, rows in table_rows.items():
         write_csv(out / "tables" / f"{name}.csv", rows)

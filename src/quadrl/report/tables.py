@@ -77,11 +77,22 @@ def payload_rows(results: Results, experiment: str = "payload", with_paper: bool
     return rows
 
 
-def markdown(rows: list[dict]) -> str:
-    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+def failure_rows(results: Results) -> list[dict]:
+    """Tests, successes and the failures by reason, per controller and experiment."""
+    rows = []
+    for (controller, experiment), result in results.experiments.items():
+        summary = result.summary
+        rows.append({"controller": LABELS[controller], "experiment": experiment, "tests": summary["tests"],
+                     "successes": summary["successes"], **{k.replace("_", " "): v for k, v in summary["failures"].items()}})
+    return rows
+
+
+def markdown(rows: list[dict], columns: tuple[str, ...] | None = None) -> str:
+    columns = columns or (COLUMNS if rows and "metric" in rows[0] else tuple(rows[0]) if rows else COLUMNS)
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     previous = None
     for row in rows:
-        cells = [row[c] for c in COLUMNS]
+        cells = [row[c] for c in columns]
         if cells[0] == previous:
             cells[0] = ""
         else:
@@ -90,9 +101,10 @@ def markdown(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def html_table(rows: list[dict]) -> str:
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in COLUMNS)
+def html_table(rows: list[dict], columns: tuple[str, ...] | None = None) -> str:
+    columns = columns or (COLUMNS if rows and "metric" in rows[0] else tuple(rows[0]) if rows else COLUMNS)
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
     body = []
     for row in rows:
-        body.append("<tr>" + "".join(f"<td>{html.escape(str(row[c]))}</td>" for c in COLUMNS) + "</tr>")
+        body.append("<tr>" + "".join(f"<td>{html.escape(str(row[c]))}</td>" for c in columns) + "</tr>")
     return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
