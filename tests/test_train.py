@@ -138,3 +138,12 @@ def test_velocity_gains_only_for_the_cascade(capsys):
 
     assert main(["train", "--controller", "fixed", "--velocity-gains", "x.json", "--episodes", "1"]) == 2
     assert "(--velocity-gains) is for the cascade only, not controller = 'fixed'" in capsys.readouterr().err
+
+
+def test_selection_rule_breaks_ties_by_completion_time():
+    from quadrl.rl.runs import best_run
+
+    assert best_run([0.76, 0.96, 0.96, 0.93], [8.0, 11.6, 8.2, 7.0]) == 2  # the tie goes to the faster course
+    assert best_run([0.5, 0.5], [9.0, 9.0]) == 0  # a full tie: the first run
+    assert best_run([0.0, 0.0], [float("inf"), float("inf")]) == 0
+    assert best_run([0.9, 0.95], [7.0, 12.0]) == 1  # success first: time only breaks ties

@@ -53,20 +53,30 @@ def run_all(config: TrainConfig, runs: int, out: str | Path, *, backend: str = "
         return list(pool.map(_train_one, jobs))
 
 
+def best_run(success_rates: list[float], completion_times: list[float]) -> int:
+    """The paper's rule, the best success rate; a tie goes to the shorter mean completion time
+    (``inf`` where a run never succeeded), then to the first run."""
+    return max(range(len(success_rates)), key=lambda k: (success_rates[k], -completion_times[k], -k))
+
+
 def select_best(controller: str, policies: list[str], *, tests: int = 100, out: str | Path | None = None) -> dict:
     """Fly each policy on the same ``tests`` payload-course vehicles (selection set), keep the
-    best, and report it on ``tests`` other vehicles. Returns (and writes) the selection summary."""
+    best (highest success rate; ties to the shorter mean completion time), and report it on
+    ``tests`` other vehicles. Returns (and writes) the selection summary."""
     from quadrl.controllers.learned import LearnedController
     from quadrl.eval.protocol import EvaluationConfig, evaluate
 
-    scores = []
+    scores, times = [], []
     for path in policies:
         result = evaluate(LearnedController(controller, path), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=SELECTION_SEED), progress=False)
         scores.append(result.summary["success_rate"])
-    best = max(range(len(policies)), key=lambda k: (scores[k], -k))
+        completion = result.summary["completion_time_mean"]
+        times.append(completion if completion == completion else float("inf"))  # NaN: no success at all
+    best = best_run(scores, times)
     report = evaluate(LearnedController(controller, policies[best]), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=REPORT_SEED), progress=False)
     summary = {
-        "controller": controller, "policies": policies, "selection_success_rate": scores, "selected": best,
+        "controller": controller, "policies": policies, "selection_success_rate": scores,
+        "selection_completion_time": times, "selected": best,
         "selected_policy": policies[best], "selection_seed": SELECTION_SEED, "report_seed": REPORT_SEED,
         "report_success_rate": report.summary["success_rate"], "report": report.summary,
     }
