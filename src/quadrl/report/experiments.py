@@ -186,11 +186,14 @@ def run_experiments(config: ReproduceConfig, out, *, progress: bool = True, resu
     results = Results()
     loaded = {}
     prints = {name: fingerprint(config, name) for name in config.controllers}
-    bar = tqdm(jobs, desc="reproduce", unit="experiment", disable=not progress)
-    for controller_name, experiment, is_map in bar:
+    # The bar counts tests, so its time estimate weighs a 1000-test map sweep as such. An
+    # experiment's count is known only when it ends: it starts as its target of successes.
+    bar = tqdm(total=0, desc="reproduce", unit="test", disable=not progress)
+    evaluations = [(_map_config if is_map else _experiment_config)(config, experiment) for _, experiment, is_map in jobs]
+    bar.total = sum(e.successes for e in evaluations)  # a sweep's target of successes is its test count
+    for (controller_name, experiment, is_map), evaluation in zip(jobs, evaluations):
         label = f"{controller_name} {'map ' if is_map else ''}{experiment.name}"
         bar.set_postfix_str(label)
-        evaluation = (_map_config if is_map else _experiment_config)(config, experiment)
         folder = out / "experiments" / controller_name / (f"map-{experiment.name}" if is_map else experiment.name)
         result = _load(folder, controller_name, evaluation, prints[controller_name]) if resume else None
         if result is None:
@@ -199,4 +202,7 @@ def run_experiments(config: ReproduceConfig, out, *, progress: bool = True, resu
             result.summary.update(experiment=experiment.name, fingerprint=prints[controller_name])
             _save(folder, result)
         (results.maps if is_map else results.experiments)[(controller_name, experiment.name)] = result
+        bar.total += result.summary["tests"] - evaluation.successes
+        bar.update(result.summary["tests"])
+    bar.close()
     return results
