@@ -38,13 +38,13 @@ def test_bad_render_mode():
 
 
 def test_render_flight_frame_count_and_gif(tmp_path):
-    frames, row = render_flight(controllers.load("pose-pid"), "waypoint", seed=2, fps=10, size_px=96, max_steps=30)
-    assert row["steps"] == 30
-    assert len(frames) == expected_frames(30, stride=4)  # 40 Hz control, 10 fps
+    frames, row = render_flight(controllers.load("pose-pid"), "waypoint", seed=2, fps=10, size_px=160)
+    assert row["steps"] == 500 and row["success"]  # the waypoint experiment's full 12.5 s
+    assert len(frames) == expected_frames(500, stride=4)  # 40 Hz control, 10 fps
     path = write_gif(tmp_path / "flight.gif", frames, fps=10)
     with Image.open(path) as gif:
         assert gif.n_frames == len(frames)
-        assert gif.size == (96, 96)
+        assert gif.size == (160, 160)
 
 
 def test_render_command_writes_the_gif(tmp_path, capsys):
@@ -58,6 +58,17 @@ def test_render_command_writes_the_gif(tmp_path, capsys):
         assert gif.n_frames == frames
 
 
-def test_render_bad_fps(capsys):
-    assert main(["render", "--controller", "hover", "--fps", "0", "--out", "unused.gif"]) == 2
-    assert "fps = 0.0 must be in (0, 40]" in capsys.readouterr().err
+def test_render_flight_is_test_0_of_evaluate():
+    from quadrl.eval.protocol import EvaluationConfig, evaluate
+
+    _, row = render_flight(controllers.load("pose-pid"), "payload", seed=4, fps=1, size_px=64)
+    first = evaluate(controllers.load("pose-pid"), EvaluationConfig(task="payload", seed=4, successes=1, max_tests=1), progress=False).rows[0]
+    assert {k: v for k, v in row.items() if k != "steps"} == first
+
+
+def test_render_bad_fps(capsys, tmp_path):
+    assert main(["render", "--controller", "hover", "--fps", "0", "--out", str(tmp_path / "a.gif")]) == 2
+    assert "fps = 0.0 must be > 0" in capsys.readouterr().err
+    assert main(["render", "--controller", "hover", "--fps", "100", "--out", str(tmp_path / "b.gif")]) == 2
+    assert "fps = 100.0 must be in (0, 40]" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing written

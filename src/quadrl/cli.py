@@ -142,10 +142,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     frames, row = render_flight(controller, args.task, seed=args.seed, fps=args.fps, disturbances=args.disturbances,
                                 size_px=args.size)
     write_gif(args.out, frames, args.fps)
-    from quadrl.envs.core import Failure
-
-    outcome = "success" if row["success"] else f"failure ({Failure(row['failure']).label or 'time up'})"
-    print(f"{args.controller} on the {args.task} task, seed {args.seed}: {outcome} after {row['steps']} steps; "
+    outcome = "success" if row["success"] else f"failure ({row['failure'] or 'time up'})"
+    print(f"{args.controller} on the {args.task} task, seed {args.seed}: {outcome} after {row['steps']} steps ({row['duration']:.2f} s); "
           f"wrote {args.out} ({len(frames)} frames at {args.fps:g} fps)")
     return 0
 

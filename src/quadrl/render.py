@@ -19,6 +19,7 @@ from quadrl.envs.tasks import PayloadCourseTask, Phase
 from quadrl.sim import state as st
 
 INCH_M = 0.0254
+LAYOUT_IN = 4.8
 ROTOR_COLOURS = ("tab:red", "tab:blue", "tab:blue", "tab:blue")  # motor 1 (body +x) marks the nose
 _CIRCLE = np.linspace(0.0, 2.0 * np.pi, 24)
 
@@ -39,8 +40,9 @@ class FlightRenderer:
         self.trail_points = int(trail_points)
         self.trail: list[np.ndarray] = []
         self._trail_step = -1
-        dpi = 100
-        self.figure = Figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
+        # One layout (a 4.8 in square) at every size: smaller pictures scale it down whole, so the
+        # title with the time stays inside the frame and consecutive frames stay distinct.
+        self.figure = Figure(figsize=(LAYOUT_IN, LAYOUT_IN), dpi=size_px / LAYOUT_IN)
         self.canvas = FigureCanvasAgg(self.figure)
         ax = self.figure.add_subplot(projection="3d")
         half = BOX_HALF_WIDTH_M
@@ -103,7 +105,9 @@ class FlightRenderer:
 
 
 def write_gif(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
-    """Write ``frames`` as a looping GIF at ``fps`` frames per second (atomically)."""
+    """Write ``frames`` as a looping GIF at ``fps`` frames per second (atomically). Pillow folds
+    identical consecutive frames into one longer frame; the renderer's clock in the title keeps
+    a flight's frames distinct."""
     from PIL import Image
 
     from quadrl.io import atomic_write_bytes
@@ -117,39 +121,27 @@ def write_gif(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
 
 
 def render_flight(controller, task: str = "payload", *, seed: int = 0, fps: float = 10.0, disturbances: bool | None = None,
-                  size_px: int = 480, max_steps: int | None = None) -> tuple[list[np.ndarray], dict]:
-    """Fly test 0 of ``quadrl evaluate --task TASK --seed SEED`` (the same vehicle and start) and
-    draw it every ``control_hz / fps`` steps, first and last state included. Returns the frames
-    and the flight's row (as ``quadrl evaluate`` would write it)."""
-    from quadrl.controllers.base import Targets
-    from quadrl.eval.protocol import EvaluationConfig, make_vector_env, test_seed
+                  size_px: int = 480) -> tuple[list[np.ndarray], dict]:
+    """Fly test 0 of ``quadrl evaluate --task TASK --seed SEED`` (the same vehicle and start, the
+    protocol's own flight loop) and draw it every ``control_hz / fps`` steps, the first and the
+    last state included. Returns the frames and the flight's row as ``quadrl evaluate`` writes it,
+    with its number of control ``steps``."""
+    from quadrl.eval.protocol import EvaluationConfig, fly_batch
 
     config = EvaluationConfig(task=task, disturbances=disturbances, seed=seed, successes=1, max_tests=1, batch_size=1)
-    env = make_vector_env(config, 1)
-    core = env.core
-    control_hz = round(1.0 / core.dt)
-    if not 0 < fps <= control_hz:
-        raise ValueError(f"fps = {fps!r} must be in (0, {control_hz}] (the control rate)")
-    stride = max(1, round(control_hz / fps))
-    obs, info = env.reset(seed=[test_seed(seed, 0)])
-    controller.reset(1, core.dt)
-    renderer = FlightRenderer(core, 0, size_px=size_px)
-    frames = [renderer.frame()]
-    previous_target = np.full((1, 3), np.nan)
-    steps = 0
-    while True:
-        target = info["target"]
-        changed = np.any(target != previous_target, axis=1)
-        previous_target = target
-        action = controller.act(obs, Targets(target, core.target_yaw.copy(), changed))
-        obs, _, terminated, truncated, info = env.step(action)
-        steps += 1
-        done = bool(terminated[0] or truncated[0]) or (max_steps is not None and steps >= max_steps)
-        if done:
-            # The autoreset happens on the next step, so the core still holds the final state.
-            frames.append(renderer.frame())
-            break
-        if steps % stride == 0:
-            frames.append(renderer.frame())
-    row = {"steps": steps, "success": bool(info["is_success"][0]), "failure": int(info["failure"][0])}
-    return frames, row
+    if not fps > 0:
+        raise ValueError(f"fps = {fps!r} must be > 0")
+    frames: list[np.ndarray] = []
+    drawing: dict = {}
+
+    def draw(core, ended: np.ndarray) -> None:
+        if not drawing:  # the reset: the task's control rate is known from here on
+            control_hz = round(1.0 / core.dt)
+            if fps > control_hz:
+                raise ValueError(f"fps = {fps!r} must be in (0, {control_hz}] (the control rate)")
+            drawing.update(renderer=FlightRenderer(core, 0, size_px=size_px), stride=max(1, round(control_hz / fps)), dt=core.dt)
+        if ended[0] or int(core.steps[0]) % drawing["stride"] == 0:
+            frames.append(drawing["renderer"].frame())
+
+    rows, _ = fly_batch(controller, config, 0, 1, on_step=draw)
+    return frames, {**rows[0], "steps": round(rows[0]["duration"] / drawing["dt"])}

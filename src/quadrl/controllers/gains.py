@@ -98,11 +98,17 @@ def load_gains(path: str | Path) -> PIDGains:
         raise ValueError(f"gains file {path} does not exist") from None
     except json.JSONDecodeError as err:
         raise ValueError(f"gains file {path} is not valid JSON: {err}") from None
+    return gains_from_dict(data, where=f"gains file {path}")
+
+
+def gains_from_dict(data: dict, where: str = "gains") -> PIDGains:
+    """Validate a gains-file dict (as :meth:`PIDGains.to_dict` writes it, or as a policy file
+    keeps it) and build the gains; errors name ``where`` and the field."""
     if not isinstance(data, dict) or "gains" not in data or not isinstance(data["gains"], dict):
-        raise ValueError(f"gains file {path}: expected an object with a 'gains' table")
+        raise ValueError(f"{where}: expected an object with a 'gains' table")
     controller = data.get("controller")
     trajectory = data.get("trajectory") or {}
-    validate_gains(controller, data["gains"], trajectory, where=f"gains file {path}")
+    validate_gains(controller, data["gains"], trajectory, where=where)
     return PIDGains(controller, dict(data["gains"]), dict(trajectory), data.get("provenance", {}))
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from quadrl.controllers.base import Targets
-from quadrl.controllers.gains import PIDGains
+from quadrl.controllers.gains import PIDGains, gains_from_dict
 from quadrl.controllers.pose_pid import VelocityPID
 from quadrl.controllers.velocity_commands import velocity_setpoints
 from quadrl.rl.sac import Actor
@@ -42,9 +42,7 @@ def _trained_gains(metadata: dict) -> PIDGains | None:
     """The velocity gains a cascade policy was trained with (policy files from before they
     were recorded used the shipped ``tuned-velocity``: None)."""
     saved = metadata.get("velocity_gains")
-    if not saved:
-        return None
-    return PIDGains(saved["controller"], saved["gains"], saved.get("trajectory", {}), saved.get("provenance", {}))
+    return gains_from_dict(saved, where="the policy file's velocity_gains") if saved else None
 
 
 class LearnedController:

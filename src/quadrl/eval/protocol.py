@@ -10,12 +10,13 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from typing import Callable
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from quadrl.controllers.base import Controller, Targets
-from quadrl.envs.core import Failure
+from quadrl.envs.core import Failure, QuadrotorCore
 from quadrl.envs.gym_envs import PayloadCourseVectorEnv, WaypointVectorEnv
 from quadrl.eval.metrics import final_errors, mean_ci95, mean_std, settling_time
 from quadrl.sim import state as st
@@ -77,9 +78,12 @@ def make_vector_env(config: EvaluationConfig, n: int):
     return PayloadCourseVectorEnv(n, vehicles=config.vehicles or "payload-experiment", disturbances=config.with_disturbances)
 
 
-def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int, n: int) -> tuple[list[dict], list[dict]]:
+def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int, n: int,
+              on_step: Callable[[QuadrotorCore, np.ndarray], None] | None = None) -> tuple[list[dict], list[dict]]:
     """Fly tests ``first_test .. first_test + n - 1`` together; one row (and, when asked, one
-    trajectory) per test."""
+    trajectory) per test. ``on_step(core, ended)`` is called after the reset and after every
+    step, ``ended`` marking the vehicles whose flight ended at that step (the core still holds
+    their final state: the autoreset comes with the next step)."""
     env = make_vector_env(config, n)
     core = env.core
     seeds = [test_seed(config.seed, first_test + k) for k in range(n)]
@@ -92,6 +96,8 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     speeds = [np.linalg.norm(core.sim.state[:, st.VEL], axis=1)]
     errors = [core.measurement.obs[:, 0:3].copy()]
     active = np.ones(n, dtype=bool)
+    if on_step is not None:
+        on_step(core, np.zeros(n, dtype=bool))
     outcome = {
         "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8), "steps": np.zeros(n, np.int64),
         "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
@@ -108,6 +114,8 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         speeds.append(np.linalg.norm(state[:, st.VEL], axis=1))
         errors.append(core.measurement.obs[:, 0:3].copy())
         done = active & (terminated | truncated)
+        if on_step is not None:
+            on_step(core, done)
         outcome["success"][done] = info["is_success"][done]
         outcome["failure"][done] = info["failure"][done]
         outcome["steps"][done] = core.steps[done]

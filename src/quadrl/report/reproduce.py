@@ -4,8 +4,9 @@ re-tuned and re-trained ones), the tables beside the paper's, the figures and th
 Writes, under ``out`` (default ``results/``)::
 
     experiments/CONTROLLER/EXPERIMENT/{tests.csv,summary.json}   one row per test; the summary
+    experiments/CONTROLLER/EXPERIMENT/trajectories.npz           waypoint and payload: every flight
     experiments/CONTROLLER/map-EXPERIMENT/...                    the success-map sweeps
-    tables/{waypoint,payload,waypoint-disturbed,payload-undisturbed}.csv
+    tables/{waypoint,payload,waypoint-disturbed,payload-undisturbed,failures}.csv
     figures/*.png
     report.md, report.html (self-contained), reproduce.json (what ran, how long, which commit)
 
@@ -25,6 +26,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from quadrl import __version__
+from quadrl.controllers.learned import LEARNED, shipped_policy_path
 from quadrl.io import (
     atomic_write_bytes,
     atomic_write_text,
@@ -41,7 +43,6 @@ from quadrl.report.experiments import (
     run_experiments,
 )
 
-LEARNED = ("fully-learned", "cascade", "fixed")
 FIGURE_DPI = 110
 
 
@@ -65,8 +66,6 @@ def read_training_runs(metrics_files: list[Path]) -> list[list[dict]]:
 def shipped_training_files(name: str) -> list[Path]:
     """The shipped curves of a learned controller: every run's (``NAME.runs.csv``) where the
     shipped policy was selected from several, else the selected run's."""
-    from quadrl.controllers.learned import shipped_policy_path
-
     base = shipped_policy_path(name)
     for candidate in (base.with_suffix(".runs.csv"), base.with_suffix(".metrics.csv")):
         if candidate.exists():
@@ -110,8 +109,6 @@ def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: 
 
 def _provenance(config: ReproduceConfig) -> list[tuple[str, str]]:
     """One line per controller: where its policy or gains came from."""
-    from quadrl.controllers.learned import shipped_policy_path
-
     lines = []
     for name in config.controllers:
         if name == "pose-pid":
@@ -222,11 +219,13 @@ class RetrainConfig:
     runs: int = 10
     """Training runs per learned controller; the best is selected [paper 5]."""
     tune_iterations: int = 1000
+    """CMA-ES iterations per PID [paper 4.1.1]."""
     episodes: int | None = None
     """Override the preset's episode count (for quick looks; the preset's by default)."""
     backend: str = "local"
     seed: int = 0
     selection_tests: int = 100
+    """Payload-course tests per run on the selection set, and on the report set [chosen]."""
 
     def __post_init__(self):
         from quadrl.rl.runs import BACKENDS
