@@ -226,7 +226,7 @@ def test_take_copy_concatenate_are_independent():
 
 
 def test_distribution_names():
-    assert set(DISTRIBUTIONS) == set(SPEC_SETS)
+    assert set(DISTRIBUTIONS) == set(SPEC_SETS) | {"agile", "agile-waypoint", "agile-payload"}
 
 
 def test_unknown_distribution_raises_naming_choices():

@@ -12,6 +12,29 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+OBS_WIDTH = 12
+"""Width of the observation of SPEC 3 that every controller reads."""
+
+
+def check_observations(obs, n: int | None, controller: str) -> np.ndarray:
+    """``obs`` as a float array ``(n, 12)``, or ``ValueError`` naming the controller, what came and
+    what is allowed: a batch of another size than the one ``reset(n, dt)`` announced, another
+    width, or a non-finite value (a NaN observation must never become a NaN action unnoticed)."""
+    try:
+        arr = np.asarray(obs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{controller}: observations must be numbers of shape (N, {OBS_WIDTH}), got {type(obs).__name__}") from None
+    if arr.ndim != 2 or arr.shape[1] != OBS_WIDTH:
+        raise ValueError(f"{controller}: observations must have shape (N, {OBS_WIDTH}) (SPEC 3), got shape {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise ValueError(f"{controller}: got a batch of {arr.shape[0]} observations after reset({n}, dt); "
+                         f"call reset with the batch size first")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i, j = (int(k) for k in np.argwhere(bad)[0])
+        raise ValueError(f"{controller}: observation [{i}, {j}] = {arr[i, j]!r} is not finite; controllers need finite observations")
+    return arr
+
 
 class Targets(NamedTuple):
     """What a controller may know about the task's targets, per vehicle."""

@@ -11,22 +11,21 @@ from quadrl.envs.gym_envs import (
     WaypointEnv,
     WaypointVectorEnv,
 )
-from quadrl.envs.tasks import PayloadCourseTask, Phase, WaypointTask
+from quadrl.envs.gym_envs import ENV_CLASSES
+from quadrl.envs.tasks import TASKS, PayloadCourseTask, Phase, TaskSpec, WaypointTask, get_task
 
-ENV_IDS = ("quadrl/Waypoint-v0", "quadrl/PayloadCourse-v0")
+ENV_IDS = tuple(spec.env_id for spec in TASKS.values())
 
 
 def register_envs() -> None:
-    """Register the environments with Gymnasium (idempotent)."""
-    for env_id, single, vector in (
-        (ENV_IDS[0], "WaypointEnv", "WaypointVectorEnv"),
-        (ENV_IDS[1], "PayloadCourseEnv", "PayloadCourseVectorEnv"),
-    ):
-        if env_id not in gymnasium.registry:
+    """Register the environments of :data:`TASKS` with Gymnasium (idempotent)."""
+    for name, spec in TASKS.items():
+        single, vector = ENV_CLASSES[name]
+        if spec.env_id not in gymnasium.registry:
             gymnasium.register(
-                id=env_id,
-                entry_point=f"quadrl.envs.gym_envs:{single}",
-                vector_entry_point=f"quadrl.envs.gym_envs:{vector}",
+                id=spec.env_id,
+                entry_point=f"quadrl.envs.gym_envs:{single.__name__}",
+                vector_entry_point=f"quadrl.envs.gym_envs:{vector.__name__}",
             )
 
 
@@ -41,6 +40,9 @@ __all__ = [
     "PayloadCourseTask",
     "PayloadCourseVectorEnv",
     "Phase",
+    "TASKS",
+    "TaskSpec",
+    "get_task",
     "QuadrotorCore",
     "QuadrotorEnv",
     "QuadrotorVectorEnv",

@@ -11,16 +11,24 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
-from quadrl._checks import check_finite, check_shape
+from quadrl._checks import check_shape
+from quadrl.envs.effects import EFFECTS, Effect, parse_disturbances
 from quadrl.envs.observation import OBS_SIZE, Measurement
-from quadrl.sim.motors import MotorDelay, normalized_to_rpm
-from quadrl.sim.sensors import SensorNoise
+from quadrl.sim.motors import normalized_to_rpm
 from quadrl.sim.simulator import Simulator
-from quadrl.sim.vehicle import ParameterDistribution, Vehicles, fixed_vehicle, get_distribution
+from quadrl.sim.vehicle import (
+    DISTRIBUTIONS,
+    GRAVITY,
+    ParameterDistribution,
+    Vehicles,
+    fixed_vehicle,
+    get_distribution,
+    outside_envelope,
+)
 
 BOX_HALF_WIDTH_M = 2.0
 """Flight volume: |x|, |y|, |z| <= 2 m around the origin [chosen, SPEC 4]."""
@@ -37,17 +45,6 @@ ROLL_PITCH_SPAWN_RAD = 0.064 * np.pi
 YAW_SPAWN_RAD = 0.3 * np.pi
 """Start yaw is U[-0.3 pi, 0.3 pi] [paper 4.1.1]."""
 
-NOISE_BLOCK_STEPS = 64
-"""Each vehicle's sensor noise is drawn 64 steps at a time from its own generator [chosen: one
-generator call per vehicle per 64 steps instead of every step; the stream is the same for the
-single and the vector environment, so their equality holds with disturbances on]."""
-
-NOISE_STREAM = 0x6E6F697365
-"""Second entry of the seed sequence of each vehicle's sensor-noise generator [chosen]: noise
-draws never shift the episode generator, so a flight's vehicle and start do not depend on
-whether disturbances are on."""
-
-
 class Failure(enum.IntEnum):
     """Why an episode failed. ``NONE`` while flying and on success."""
 
@@ -55,6 +52,9 @@ class Failure(enum.IntEnum):
     OUT_OF_BOUNDS = 1
     TILT = 2
     TIMEOUT = 3
+    NON_FINITE = 4
+    """The state or the observation stopped being finite (a vehicle outside what the model can
+    integrate): always a failure, never a success."""
 
     @property
     def label(self) -> str | None:
@@ -92,27 +92,41 @@ class Task(Protocol):
     def info(self, core: "QuadrotorCore") -> dict[str, np.ndarray]:
         """Per-vehicle task information arrays for ``info``."""
 
+    def succeeded(self, core: "QuadrotorCore", terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
+        """The task's success rule for the vehicles whose episode ended at this step."""
+
+    def loaded_mass(self, core: "QuadrotorCore") -> np.ndarray:
+        """The heaviest each vehicle will be in its episode (kg): what it must be able to hover."""
+
+
+CONTROL_HZ_RANGE = (1.0, 1000.0)
+"""Control rates an environment accepts (Hz) [chosen]."""
+
 
 @dataclass(frozen=True)
 class CoreConfig:
     """Settings of an environment's core."""
 
     control_hz: float
-    """Control rate (Hz): 20 in training, 40 in experiments [paper 4.1.2]."""
+    """Control rate (Hz): 20 in training, 40 in experiments [paper 4.1.2], 100 on agile sets [SPEC 10]."""
     vehicles: str
-    """Name of the vehicle parameter set to draw from (SPEC 2)."""
-    disturbances: bool
-    """Sensor noise and motor delay [paper 4.2]; never in training."""
+    """Name of the vehicle parameter set to draw from (SPEC 2, SPEC 10)."""
+    disturbances: Any = False
+    """False, True (the paper's sensor noise and motor delay [paper 4.2]) or a mapping of SPEC 10
+    effects to severities (:mod:`quadrl.envs.effects`); never in training."""
 
     def __post_init__(self):
-        if not (np.isfinite(self.control_hz) and 1.0 <= self.control_hz <= 1000.0):
-            raise ValueError(f"control_hz = {self.control_hz!r} must be in [1, 1000] Hz")
+        hz = self.control_hz
+        if isinstance(hz, (bool, np.bool_)) or not isinstance(hz, (int, float, np.integer, np.floating)) \
+                or not (np.isfinite(hz) and CONTROL_HZ_RANGE[0] <= hz <= CONTROL_HZ_RANGE[1]):
+            raise ValueError(f"control_hz = {hz!r} is outside the allowed range: it must be a number in "
+                             f"[{CONTROL_HZ_RANGE[0]:g}, {CONTROL_HZ_RANGE[1]:g}] Hz")
+        if not isinstance(self.vehicles, str):
+            raise ValueError(f"vehicles = {self.vehicles!r} must be the name of a vehicle set; choose one of {sorted(DISTRIBUTIONS)}")
         get_distribution(self.vehicles)
-        if not isinstance(self.disturbances, (bool, np.bool_)):
-            raise ValueError(f"disturbances = {self.disturbances!r} must be True or False")
 
 
-RESET_OPTION_KEYS = ("vehicle", "position", "euler")
+RESET_OPTION_KEYS = ("vehicle", "position", "euler", "disturbances", "allow_outside_envelope")
 
 
 class QuadrotorCore:
@@ -129,8 +143,11 @@ class QuadrotorCore:
         template = fixed_vehicle()
         self.vehicles = Vehicles(*(np.repeat(getattr(template, k), n) for k in ("d", "r", "L", "m")))
         self.sim = Simulator(self.vehicles, 1.0 / config.control_hz)
-        self.motor_delay = MotorDelay(n) if config.disturbances else None
-        self.sensor_noise = SensorNoise() if config.disturbances else None
+        self.seeds: list[int | None] = [None] * n
+        self.effects: dict[str, Effect] = {}
+        for key, settings in parse_disturbances(config.disturbances, n).items():
+            self._add_effect(key, settings)
+        self.non_finite = np.zeros(n, dtype=bool)
         self.target_position = np.zeros((n, 3))
         self.target_yaw = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
@@ -138,74 +155,119 @@ class QuadrotorCore:
         self.measurement = Measurement(n)
         self.failure = np.zeros(n, dtype=np.int8)
         self.episode_rngs: list[np.random.Generator | None] = [None] * n
-        self.noise_rngs: list[np.random.Generator | None] = [None] * n
-        if self.sensor_noise is not None:
-            self._noise = np.zeros((n, NOISE_BLOCK_STEPS, OBS_SIZE))
-            self._noise_used = np.full(n, NOISE_BLOCK_STEPS)
 
     @property
     def dt(self) -> float:
         return self.sim.control_dt
 
+    def _add_effect(self, key: str, settings: dict[str, np.ndarray]) -> Effect:
+        if key == "payload" and not hasattr(self.task, "payload_factor"):
+            raise ValueError(f"disturbances['payload'] applies to the payload course only, not the {self.task.name} task")
+        effect = EFFECTS[key](self, settings)
+        stream = list(EFFECTS).index(key)
+        for i, seed in enumerate(self.seeds):
+            if seed is not None:
+                effect.on_seed(i, seed, stream)
+        self.effects[key] = effect
+        self.effects = {k: self.effects[k] for k in EFFECTS if k in self.effects}  # the order of application
+        return effect
+
     def seed(self, i: int, seed: int | None) -> int:
-        """(Re)seed vehicle ``i``'s episode and noise generators; returns the seed used."""
+        """(Re)seed vehicle ``i``'s episode generator and its effects' generators; returns the seed used."""
         if seed is None:
             seed = int(np.random.SeedSequence().entropy % (2**63))
-        if not isinstance(seed, (int, np.integer)) or seed < 0:
+        if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed = {seed!r} must be a non-negative integer or None")
         self.episode_rngs[i] = np.random.default_rng(int(seed))
-        self.noise_rngs[i] = np.random.default_rng([int(seed), NOISE_STREAM])
-        if self.sensor_noise is not None:
-            self._noise_used[i] = NOISE_BLOCK_STEPS  # the next observation draws a fresh block
+        self.seeds[i] = int(seed)
+        for stream, key in enumerate(EFFECTS):
+            if key in self.effects:
+                self.effects[key].on_seed(i, int(seed), stream)
         return int(seed)
+
+    def severities(self) -> dict[str, np.ndarray]:
+        """``(N,)`` the main severity of each present effect, per vehicle."""
+        return {k: e.severity().copy() for k, e in self.effects.items()}
+
+    def feasible(self) -> np.ndarray:
+        """``(N,)`` whether each vehicle, at its heaviest in this episode, can hover with its motor
+        cap and motor efficiencies (SPEC 10: the robustness suite counts the others as infeasible)."""
+        cap = self.effects["rpm_max"].values["rpm"] if "rpm_max" in self.effects else self.sim.motor_cap
+        efficiency = np.full(self.n, 4.0)
+        if "motor_fault" in self.effects:
+            efficiency = 3.0 + self.effects["motor_fault"].values["efficiency"]
+        lift = efficiency * self.vehicles.thrust_coeff * np.minimum(cap, self.sim.motor_cap.max()) ** 2
+        return lift > self.task.loaded_mass(self) * GRAVITY
 
     # ----------------------------------------------------------------------------- reset
     def reset(self, index: np.ndarray, options: dict | None = None) -> None:
         """Start new episodes for the vehicles at ``index``: draw each one's vehicle and start
         from its own generator, unless ``options`` fixes them (see :func:`parse_reset_options`)."""
         index = np.atleast_1d(np.asarray(index, dtype=np.int64))
-        fixed = parse_reset_options(options, len(index))
-        # One draw per vehicle from its own generator: 4 vehicle fractions, then the spawn's.
-        u = np.empty((len(index), 4 + self.task.spawn_draws))
+        fixed = parse_reset_options(options, len(index), self.distribution)
+        for key, settings in fixed.get("disturbances", {}).items():
+            effect = self.effects.get(key) or self._add_effect(key, EFFECTS[key].neutral_settings(self.n))
+            effect.set(index, settings)
+        # One draw per vehicle from its own generator: the vehicle's fractions (4, or 5 on an agile
+        # set), then the spawn's.
+        draws = self.distribution.draws
+        u = np.empty((len(index), draws + self.task.spawn_draws))
         for k, i in enumerate(index):
             if self.episode_rngs[i] is None:
                 self.seed(int(i), None)
             u[k] = self.episode_rngs[i].random(u.shape[1])
-        position, euler = self.task.spawn(u[:, 4:])
-        d, r, L, m = self.distribution.parameters_from_fractions(u[:, :4], **fixed.get("vehicle", {}))
+        position, euler = self.task.spawn(u[:, draws:])
+        params = self.distribution.parameters_from_fractions(u[:, :draws], **fixed.get("vehicle", {}))
+        if not fixed.get("allow_outside_envelope"):
+            problem = outside_envelope(params["d"], params["r"], params["L"], params["m"])
+            if problem:
+                raise ValueError(f"options['vehicle']: {problem}; pass options['allow_outside_envelope'] = True to fly it anyway")
         if "position" in fixed:
             position = fixed["position"]
         if "euler" in fixed:
             euler = fixed["euler"]
-        self.vehicles.update(index, d=d, r=r, L=L, m=m)
+        scale = self.effects["inertia_scale"].values["k"][index] if "inertia_scale" in self.effects else None
+        self.vehicles.update(index, d=params["d"], r=params["r"], L=params["L"], m=params["m"],
+                             motor_fraction=params["motor_fraction"], inertia_scale=scale)
         self.sim.reset(index, position=position, euler=euler)
         self.steps[index] = 0
         self.failure[index] = Failure.NONE
-        if self.motor_delay is not None:
-            self.motor_delay.reset(index, self.vehicles.hover_rpm[index, None])
+        self.non_finite[index] = False
         self.task.on_reset(self, index)
+        for effect in self.effects.values():
+            effect.on_reset(self, index)
         self.measurement.update(self.sim.state, self.target_position, self.target_yaw, index)
 
     # ----------------------------------------------------------------------------- step
     def rpm_from_action(self, action: np.ndarray) -> np.ndarray:
-        """Normalized motor actions ``(N, 4)`` -> rotor speed commands, after the motor delay
-        when disturbances are on. Out-of-range actions are clipped (saturation)."""
+        """Normalized motor actions ``(N, 4)`` -> rotor speed commands, after the command-stage
+        effects (latency, then motor delay). Out-of-range actions are clipped (saturation)."""
         rpm = normalized_to_rpm(action)
-        return self.motor_delay(rpm) if self.motor_delay is not None else rpm
+        for effect in self.effects.values():
+            if effect.stage == "command":
+                rpm = effect.command(self, rpm)
+        return rpm
 
     def step(self, action) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control step of every vehicle. Returns ``(reward, terminated, truncated)``."""
-        action = np.asarray(action, dtype=np.float64)
-        check_shape("action", action, (self.n, 4))
-        check_finite("action", action)
-        self.sim.step(self.rpm_from_action(action))
+        action = as_action_batch(action, self.n)
+        rpm = self.rpm_from_action(action)
+        for effect in self.effects.values():
+            if effect.stage == "physics":
+                effect.physics(self)
+        self.sim.step(rpm)
+        for effect in self.effects.values():
+            effect.after_step(self)
         self.steps += 1
         m = self.measurement
         m.update(self.sim.state, self.target_position, self.target_yaw)
 
-        out_of_bounds = m.max_abs_position > BOX_HALF_WIDTH_M
-        tilted = m.tilt_cos < 0.0
-        crashed = out_of_bounds | tilted
+        # A state the model cannot integrate any more ends the flight as a failure; without this
+        # check NaN compares false against every bound and such a flight would "succeed".
+        self.non_finite = ~np.isfinite(self.sim.state).all(axis=1) | ~np.isfinite(m.obs).all(axis=1)
+        out_of_bounds = (m.max_abs_position > BOX_HALF_WIDTH_M) & ~self.non_finite
+        tilted = (m.tilt_cos < 0.0) & ~self.non_finite
+        crashed = out_of_bounds | tilted | self.non_finite
         w_pos, w_tilt, w_yaw = REWARD_WEIGHTS
         reward = -(w_pos * m.error_norm + w_tilt * m.tilt_norm + w_yaw * m.yaw_error_abs)
         reward[crashed] = CRASH_REWARD
@@ -217,6 +279,8 @@ class QuadrotorCore:
             self.failure[time_up & ~crashed & ~succeeded] = Failure.TIMEOUT
         self.failure[tilted] = Failure.TILT
         self.failure[out_of_bounds] = Failure.OUT_OF_BOUNDS
+        self.failure[self.non_finite] = Failure.NON_FINITE
+        succeeded = succeeded & ~crashed
         terminated = crashed | succeeded
         truncated = time_up & ~terminated
         if not np.array_equal(targets_before, self.target_position):
@@ -226,16 +290,14 @@ class QuadrotorCore:
     # ----------------------------------------------------------------------------- observe
     def observe(self) -> np.ndarray:
         """The ``(N, 12)`` float32 observation the controllers see: the task's view of the true
-        observation, plus sensor noise when disturbances are on."""
+        observation, then the observation-stage effects (sensor noise). A vehicle whose state
+        stopped being finite (failure ``non_finite``) observes zeros: its episode has ended."""
         obs = self.task.observe(self.measurement.obs.copy())
-        if self.sensor_noise is not None:
-            for i in np.flatnonzero(self._noise_used >= NOISE_BLOCK_STEPS):
-                if self.noise_rngs[i] is None:
-                    self.seed(int(i), None)
-                self._noise[i] = self.sensor_noise.sample((NOISE_BLOCK_STEPS, OBS_SIZE), self.noise_rngs[i])
-                self._noise_used[i] = 0
-            obs += self._noise[np.arange(self.n), self._noise_used]
-            self._noise_used += 1
+        for effect in self.effects.values():
+            if effect.stage == "observation":
+                obs = effect.observe(self, obs)
+        if self.non_finite.any():
+            obs[self.non_finite] = 0.0
         return obs.astype(np.float32)
 
     def info(self) -> dict[str, np.ndarray]:
@@ -251,10 +313,42 @@ class QuadrotorCore:
         return info
 
 
-def parse_reset_options(options: dict | None, n: int) -> dict:
-    """Validate ``reset(options=...)``: ``{"vehicle": {"d", "r", "L", "m"}, "position": [x, y, z],
-    "euler": [roll, pitch, yaw]}``, each key optional, each value either one setting for all
-    ``n`` vehicles or one per vehicle (``(n,)`` parameters, ``(n, 3)`` vectors)."""
+def as_action_batch(action, n: int) -> np.ndarray:
+    """``action`` as a float array ``(n, 4)``, or one ``ValueError`` line saying what came and what
+    is allowed (strings, ragged lists, wrong shapes, NaN)."""
+    try:
+        arr = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be numbers of shape ({n}, 4) (normalized motor speeds in [-1, 1]), got {action!r:.80}") from None
+    check_shape("action", arr, (n, 4))
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i, j = (int(k) for k in np.argwhere(bad)[0])
+        raise ValueError(f"action[{i}, {j}] = {arr[i, j]!r} is not finite; actions must be finite numbers in [-1, 1]")
+    return arr
+
+
+def _float_array(where: str, value, shapes: tuple[tuple[int, ...], ...], text: str) -> np.ndarray:
+    if isinstance(value, (str, bytes)) or isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{where} = {value!r} must be {text}")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where} = {value!r:.80} must be {text}") from None
+    if arr.shape not in shapes or arr.dtype == bool:
+        raise ValueError(f"{where} must be {text}, got shape {arr.shape}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        raise ValueError(f"{where} = {arr[bad][0]!r} is not finite; it must be {text}")
+    return arr
+
+
+def parse_reset_options(options: dict | None, n: int, distribution: ParameterDistribution | None = None) -> dict:
+    """Validate ``reset(options=...)``: ``{"vehicle": {"d", "r", "L", "m"[, "f"]}, "position": [x, y, z],
+    "euler": [roll, pitch, yaw], "disturbances": {effect: severity}, "allow_outside_envelope": bool}``,
+    each key optional, each value either one setting for all ``n`` vehicles or one per vehicle
+    (``(n,)`` parameters, ``(n, 3)`` vectors). Disturbance severities set there hold for those
+    vehicles until changed again."""
     if options is None:
         return {}
     if not isinstance(options, dict):
@@ -263,27 +357,32 @@ def parse_reset_options(options: dict | None, n: int) -> dict:
     if unknown:
         raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: {', '.join(RESET_OPTION_KEYS)}")
     parsed: dict = {}
+    allowed = ("d", "r", "L", "m", "f") if distribution is not None and distribution.agile else ("d", "r", "L", "m")
     if options.get("vehicle") is not None:
         vehicle = options["vehicle"]
         if not isinstance(vehicle, dict):
-            raise ValueError(f"options['vehicle'] must be a dict with keys d, r, L, m, got {type(vehicle).__name__}")
-        unknown = set(vehicle) - {"d", "r", "L", "m"}
+            raise ValueError(f"options['vehicle'] must be a dict with keys {', '.join(allowed)}, got {type(vehicle).__name__}")
+        unknown = set(vehicle) - set(allowed)
         if unknown:
-            raise ValueError(f"unknown vehicle parameter(s) {sorted(unknown)} in options['vehicle']; allowed: d, r, L, m")
+            raise ValueError(f"unknown vehicle parameter(s) {sorted(unknown)} in options['vehicle']; allowed: {', '.join(allowed)}")
         parsed["vehicle"] = {}
         for key, value in vehicle.items():
-            arr = np.asarray(value, dtype=np.float64)
-            if arr.shape not in ((), (n,)):
-                raise ValueError(f"options['vehicle'][{key!r}] must be a number or have shape ({n},), got shape {arr.shape}")
+            arr = _float_array(f"options['vehicle'][{key!r}]", value, ((), (n,)), f"a finite number or {n} of them")
             parsed["vehicle"][key] = np.broadcast_to(arr, (n,))
     for key in ("position", "euler"):
         if options.get(key) is None:
             continue
-        arr = np.asarray(options[key], dtype=np.float64)
-        if arr.shape not in ((3,), (n, 3)):
-            raise ValueError(f"options[{key!r}] must have shape (3,) or ({n}, 3), got shape {arr.shape}")
-        check_finite(f"options[{key!r}]", arr)
+        arr = _float_array(f"options[{key!r}]", options[key], ((3,), (n, 3)), f"3 finite numbers, or shape ({n}, 3)")
         parsed[key] = np.broadcast_to(arr, (n, 3)).copy()
+    if options.get("disturbances") is not None:
+        spec = options["disturbances"]
+        if not isinstance(spec, dict):
+            raise ValueError(f"options['disturbances'] must be a mapping of effects to severities, got {spec!r:.80}")
+        parsed["disturbances"] = parse_disturbances(spec, n)
+    flag = options.get("allow_outside_envelope", False)
+    if not isinstance(flag, (bool, np.bool_)):
+        raise ValueError(f"options['allow_outside_envelope'] = {flag!r} must be True or False")
+    parsed["allow_outside_envelope"] = bool(flag)
     if "position" in parsed:
         bad = np.abs(parsed["position"]) >= BOX_HALF_WIDTH_M
         if bad.any():

@@ -15,28 +15,10 @@ from gymnasium.vector.utils import batch_space
 
 from quadrl.envs.core import CoreConfig, Failure, QuadrotorCore
 from quadrl.envs.observation import OBS_SIZE
-from quadrl.envs.tasks import PayloadCourseTask, Phase, WaypointTask
+from quadrl.envs.tasks import TASKS, Phase
 
 OBSERVATION_SPACE = spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
 ACTION_SPACE = spaces.Box(-1.0, 1.0, (4,), np.float32)
-
-WAYPOINT_MODES = {
-    # mode: (control rate Hz, steps, default vehicle set)
-    "train": (20.0, 1200, "training"),  # [paper 4.1.2] 60 s at 20 Hz
-    "experiment": (40.0, 500, "waypoint-experiment"),  # [paper 5] 12.5 s at 40 Hz
-}
-PAYLOAD_CONTROL_HZ = 40.0  # [paper 4.2]
-
-
-def _waypoint_setup(mode: str, vehicles: str | None, disturbances: bool) -> tuple[WaypointTask, CoreConfig]:
-    if mode not in WAYPOINT_MODES:
-        raise ValueError(f"mode = {mode!r} is unknown; choose one of {sorted(WAYPOINT_MODES)}")
-    hz, steps, default_vehicles = WAYPOINT_MODES[mode]
-    return WaypointTask(steps), CoreConfig(hz, vehicles or default_vehicles, disturbances)
-
-
-def _payload_setup(vehicles: str, disturbances: bool, steps_per_leg: int) -> tuple[PayloadCourseTask, CoreConfig]:
-    return PayloadCourseTask(steps_per_leg), CoreConfig(PAYLOAD_CONTROL_HZ, vehicles, disturbances)
 
 
 def _scalar_info(core: QuadrotorCore, i: int) -> dict[str, Any]:
@@ -95,7 +77,10 @@ class QuadrotorEnv(gymnasium.Env):
         return self.core.observe()[0], _scalar_info(self.core, 0)
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float64)
+        try:
+            action = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"action must be 4 numbers (normalized motor speeds in [-1, 1]), got {action!r:.80}") from None
         if action.shape != (4,):
             raise ValueError(f"action must have shape (4,) (normalized motor speeds in [-1, 1]), got {action.shape}")
         reward, terminated, truncated = self.core.step(action[None])
@@ -104,7 +89,7 @@ class QuadrotorEnv(gymnasium.Env):
         return self.core.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def _succeeded(self, terminated: bool, truncated: bool) -> bool:
-        raise NotImplementedError
+        return bool(self.core.task.succeeded(self.core, np.array([terminated]), np.array([truncated]))[0])
 
 
 class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
@@ -143,7 +128,10 @@ class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
         return self.core.observe(), self._info(np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool))
 
     def step(self, actions):
-        actions = np.array(actions, dtype=np.float64)
+        try:
+            actions = np.array(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be numbers of shape ({self.num_envs}, 4), got {actions!r:.80}") from None
         if actions.shape != (self.num_envs, 4):
             raise ValueError(f"actions must have shape ({self.num_envs}, 4), got {actions.shape}")
         resetting = np.flatnonzero(self._needs_reset)
@@ -159,23 +147,25 @@ class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
 
     def _info(self, terminated, truncated) -> dict[str, np.ndarray]:
         info = self.core.info()
-        info["is_success"] = self._succeeded(terminated, truncated)
+        info["is_success"] = self.core.task.succeeded(self.core, terminated, truncated)
         return info
-
-    def _succeeded(self, terminated, truncated):
-        raise NotImplementedError
 
 
 _WAYPOINT_DOC = """Waypoint guidance [paper 4.1; SPEC 3-4]: fly to the origin with yaw 0.
 
     Construct with ``gymnasium.make("quadrl/Waypoint-v0", mode="train", vehicles=None,
-    disturbances=False)``.
+    disturbances=False, control_hz=None)``.
 
     **Modes.** ``train``: 20 Hz, 1200 steps (60 s), vehicles from the ``training`` set.
     ``experiment``: 40 Hz, 500 steps (12.5 s), vehicles from ``waypoint-experiment``.
     ``vehicles`` overrides the set (``training``, ``fixed``, ``waypoint-experiment``,
-    ``payload-experiment``). ``disturbances`` adds Gaussian sensor noise (std 0.05 on every
-    observation component) and the motor-delay filter ``0.5 new + 0.5 previous``.
+    ``payload-experiment``, and the agile ``agile``, ``agile-waypoint``, ``agile-payload`` of
+    SPEC 10). ``control_hz`` overrides the rate (default: the mode's; 100 Hz for experiments on
+    an agile set); the time limit stays 60 s or 12.5 s. ``disturbances``: ``True`` adds the
+    paper's Gaussian sensor noise (std 0.05 on every observation component) and motor-delay
+    filter ``0.5 new + 0.5 previous``; a mapping composes SPEC 10's effects, e.g. ``{"noise":
+    0.1, "latency": 2, "wind": {"mean": [0.1, 0, 0], "gust": 0.05}}`` (see
+    :mod:`quadrl.envs.effects` for every effect, its unit and default).
 
     **Observation** (12 float32, unbounded):
 
@@ -202,20 +192,28 @@ _WAYPOINT_DOC = """Waypoint guidance [paper 4.1; SPEC 3-4]: fly to the origin wi
     U[-0.064 pi, 0.064 pi], yaw U[-0.3 pi, 0.3 pi].
 
     **Termination** (a failure): leaving the box |x|, |y|, |z| <= 2 m, or tilting past 90
-    degrees. **Truncation**: the time limit (success in the experiment: ``info["is_success"]``).
+    degrees, or a state that is no longer finite (``non_finite``). **Truncation**: the time limit
+    (success in the experiment: ``info["is_success"]``).
 
-    **reset options**: ``{"vehicle": {"d": in, "r": m, "L": m, "m": kg}, "position": [x, y, z],
-    "euler": [roll, pitch, yaw]}``, each key (and each vehicle field) optional; the rest is drawn
-    as usual. ``info`` has ``failure`` (None, "out_of_bounds", "tilt"), ``time`` (s), ``mass``,
-    ``target`` and ``vehicle``.
+    **reset options**: ``{"vehicle": {"d": in, "r": m, "L": m, "m": kg[, "f": motor share on an
+    agile set]}, "position": [x, y, z], "euler": [roll, pitch, yaw], "disturbances": {effect:
+    severity}, "allow_outside_envelope": False}``, each key (and each vehicle field) optional; the
+    rest is drawn as usual. Vehicles outside the model's envelope
+    (:data:`quadrl.sim.vehicle.ENVELOPE`) are refused unless allowed. Disturbance severities given
+    here hold until changed (in the vector env: per vehicle, ``(num_envs,)`` arrays). ``info`` has
+    ``failure`` (None, "out_of_bounds", "tilt", "non_finite"), ``time`` (s), ``mass``, ``target``
+    and ``vehicle``.
 
-    **Version history**: v0, the paper's task as fixed by SPEC.md.
+    **Version history**: v0, the paper's task as fixed by SPEC.md; SPEC 10's effects, agile sets
+    and ``control_hz`` are off or at the paper's values unless asked for.
     """
 
 _PAYLOAD_DOC = """Payload pick-up and drop course [paper 4.2; SPEC 4], 40 Hz.
 
     Construct with ``gymnasium.make("quadrl/PayloadCourse-v0", vehicles="payload-experiment",
-    disturbances=True)``.
+    disturbances=True, control_hz=None, steps_per_leg=None)`` (``steps_per_leg`` default: 12.5 s
+    at the control rate; agile sets fly at 100 Hz). ``disturbances`` as the waypoint task, plus
+    the ``payload`` effect (pick-up mass factor ``1 + p``, paper 0.3).
 
     Spawn uniform in the 0.5 m cube around the pick-up point P = (-0.8, -0.3, -0.5) m, attitude
     as in the waypoint task. Targets in order: P, the drop point D = (0.8, 0.3, 0.5) m, then P.
@@ -232,7 +230,7 @@ _PAYLOAD_DOC = """Payload pick-up and drop course [paper 4.2; SPEC 4], 40 Hz.
     termination.
 
     **Termination**: success on reaching the final P (``info["is_success"]``), or failure by
-    leaving the box or tilting past 90 degrees. **Truncation**: 500 steps (12.5 s) since spawn or
+    leaving the box, tilting past 90 degrees or a non-finite state. **Truncation**: 500 steps (12.5 s) since spawn or
     the last waypoint without reaching the next one (``info["failure"] == "timeout"``).
 
     ``info``: ``phase`` ("to_pickup", "to_drop", "to_return", "done"), ``waypoints_reached``
@@ -244,51 +242,48 @@ _PAYLOAD_DOC = """Payload pick-up and drop course [paper 4.2; SPEC 4], 40 Hz.
     """
 
 
-def _waypoint_success(terminated, truncated):
-    return np.asarray(truncated) & ~np.asarray(terminated)
-
-
-def _payload_success(terminated, truncated, core: QuadrotorCore):
-    return np.asarray(terminated) & (core.failure == Failure.NONE)
-
-
 class WaypointEnv(QuadrotorEnv):
     __doc__ = _WAYPOINT_DOC
 
-    def __init__(self, mode: str = "train", vehicles: str | None = None, disturbances: bool = False,
+    def __init__(self, mode: str = "train", vehicles: str | None = None, disturbances=None, control_hz: float | None = None,
                  render_mode: str | None = None):
-        super().__init__(*_waypoint_setup(mode, vehicles, disturbances), render_mode=render_mode)
-
-    def _succeeded(self, terminated, truncated):
-        return _waypoint_success(terminated, truncated)
+        super().__init__(*TASKS["waypoint"].setup(mode, vehicles, disturbances, control_hz), render_mode=render_mode)
 
 
 class WaypointVectorEnv(QuadrotorVectorEnv):
     __doc__ = _WAYPOINT_DOC
 
-    def __init__(self, num_envs: int = 1, mode: str = "train", vehicles: str | None = None, disturbances: bool = False):
-        super().__init__(*_waypoint_setup(mode, vehicles, disturbances), num_envs)
-
-    def _succeeded(self, terminated, truncated):
-        return _waypoint_success(terminated, truncated)
+    def __init__(self, num_envs: int = 1, mode: str = "train", vehicles: str | None = None, disturbances=None,
+                 control_hz: float | None = None):
+        super().__init__(*TASKS["waypoint"].setup(mode, vehicles, disturbances, control_hz), num_envs)
 
 
 class PayloadCourseEnv(QuadrotorEnv):
     __doc__ = _PAYLOAD_DOC
 
-    def __init__(self, vehicles: str = "payload-experiment", disturbances: bool = True, steps_per_leg: int = 500,
-                 render_mode: str | None = None):
-        super().__init__(*_payload_setup(vehicles, disturbances, steps_per_leg), render_mode=render_mode)
-
-    def _succeeded(self, terminated, truncated):
-        return _payload_success(terminated, truncated, self.core)[0]
+    def __init__(self, vehicles: str | None = None, disturbances=None, steps_per_leg: int | None = None,
+                 control_hz: float | None = None, render_mode: str | None = None):
+        super().__init__(*TASKS["payload"].setup("experiment", vehicles, disturbances, control_hz, steps_per_leg),
+                         render_mode=render_mode)
 
 
 class PayloadCourseVectorEnv(QuadrotorVectorEnv):
     __doc__ = _PAYLOAD_DOC
 
-    def __init__(self, num_envs: int = 1, vehicles: str = "payload-experiment", disturbances: bool = True, steps_per_leg: int = 500):
-        super().__init__(*_payload_setup(vehicles, disturbances, steps_per_leg), num_envs)
+    def __init__(self, num_envs: int = 1, vehicles: str | None = None, disturbances=None, steps_per_leg: int | None = None,
+                 control_hz: float | None = None):
+        super().__init__(*TASKS["payload"].setup("experiment", vehicles, disturbances, control_hz, steps_per_leg), num_envs)
 
-    def _succeeded(self, terminated, truncated):
-        return _payload_success(terminated, truncated, self.core)
+
+ENV_CLASSES = {
+    "waypoint": (WaypointEnv, WaypointVectorEnv),
+    "payload": (PayloadCourseEnv, PayloadCourseVectorEnv),
+}
+"""The single and vector environment class of each task in :data:`quadrl.envs.tasks.TASKS`."""
+
+
+def make_vector_env(task: str, n: int, *, mode: str = "experiment", vehicles: str | None = None, disturbances=None,
+                    control_hz: float | None = None):
+    """A vector environment of ``n`` vehicles for a task of the registry."""
+    spec = TASKS[task]
+    return QuadrotorVectorEnv(*spec.setup(mode, vehicles, disturbances, control_hz), n)

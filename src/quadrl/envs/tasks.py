@@ -1,17 +1,31 @@
-"""The paper's two tasks as short definitions on :class:`~quadrl.envs.core.QuadrotorCore`.
+"""The paper's two tasks as short definitions on :class:`~quadrl.envs.core.QuadrotorCore`, and
+:data:`TASKS`, the one registry the environments, the protocol, the CLI and the figures read.
 
 Each task says where a vehicle starts, where its target is, and when it succeeds or runs out of
-time; bounds, tilt, reward, disturbances and observations are the core's.
+time; bounds, tilt, reward, disturbances and observations are the core's. Each registry entry
+(:class:`TaskSpec`) carries the task's modes (control rate, time limit, default vehicle set and
+disturbances), its success rule (on the task object) and its Gymnasium id.
 """
 
 from __future__ import annotations
 
 import enum
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 
-from quadrl.envs.core import ROLL_PITCH_SPAWN_RAD, YAW_SPAWN_RAD, QuadrotorCore
+from quadrl.envs.core import ROLL_PITCH_SPAWN_RAD, YAW_SPAWN_RAD, CoreConfig, Failure, QuadrotorCore
 from quadrl.envs.observation import ATTITUDE, BODY_RATES, E_PSI, clip_target_error
+from quadrl.sim.vehicle import get_distribution
+
+
+def _whole_steps(name: str, value) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer, float, np.floating)) \
+            or not math.isfinite(value) or not float(value).is_integer() or value < 1:
+        raise ValueError(f"{name} = {value!r} must be a whole number of control steps >= 1")
+    return int(value)
 
 
 def spawn_attitude(u: np.ndarray) -> np.ndarray:
@@ -40,9 +54,7 @@ class WaypointTask:
     START_RADIUS_M = 1.0  # [paper 4.1.1]
 
     def __init__(self, max_steps: int):
-        if max_steps < 1:
-            raise ValueError(f"max_steps = {max_steps!r} must be >= 1")
-        self.max_steps = int(max_steps)
+        self.max_steps = _whole_steps("max_steps", max_steps)
 
     def allocate(self, n: int) -> None:
         pass
@@ -64,6 +76,13 @@ class WaypointTask:
 
     def info(self, core: QuadrotorCore) -> dict[str, np.ndarray]:
         return {}
+
+    def succeeded(self, core: QuadrotorCore, terminated, truncated):
+        """[paper 5] Still in the box, upright and finite at the time limit."""
+        return np.asarray(truncated) & ~np.asarray(terminated)
+
+    def loaded_mass(self, core: QuadrotorCore):
+        return core.vehicles.m
 
 
 class Phase(enum.IntEnum):
@@ -102,11 +121,11 @@ class PayloadCourseTask:
     OBSERVED_ERROR_MAX_M = 1.0  # [paper 4.2]
 
     def __init__(self, steps_per_leg: int = 500):
-        if steps_per_leg < 1:
-            raise ValueError(f"steps_per_leg = {steps_per_leg!r} must be >= 1")
-        self.steps_per_leg = int(steps_per_leg)  # [paper 4.2] 12.5 s at 40 Hz
+        self.steps_per_leg = _whole_steps("steps_per_leg", steps_per_leg)  # [paper 4.2] 12.5 s at 40 Hz
 
     def allocate(self, n: int) -> None:
+        self.payload_factor = np.full(n, self.PAYLOAD_MASS_FACTOR)
+        """``(N,)`` the pick-up's mass factor per vehicle (``1 + p`` of the ``payload`` effect)."""
         self.phase = np.zeros(n, dtype=np.int8)
         self.leg_start = np.zeros(n, dtype=np.int64)
         """Step count at which the current leg began (spawn or the last waypoint)."""
@@ -147,10 +166,13 @@ class PayloadCourseTask:
         drop = np.flatnonzero(arrived & (self.phase == Phase.TO_DROP))
         finish = np.flatnonzero(arrived & (self.phase == Phase.TO_RETURN))
         if pick_up.size:
+            # An overloaded pick-up (the payload effect) may leave a vehicle unable to hover: it
+            # flies on and fails, and the robustness suite counts it as infeasible.
             core.vehicles.update(
                 pick_up,
-                m=self.PAYLOAD_MASS_FACTOR * self.empty_mass[pick_up],
+                m=self.payload_factor[pick_up] * self.empty_mass[pick_up],
                 r=self.empty_hub[pick_up] + self.PAYLOAD_HUB_EXTRA_M,
+                check_hover=False,
             )
             core.target_position[pick_up] = self.DROP
         if drop.size:
@@ -175,3 +197,89 @@ class PayloadCourseTask:
             "waypoints_reached": np.minimum(self.phase, Phase.DONE).astype(np.int64),
             "completion_time": np.where(done, self.completion_steps * core.dt, np.nan),
         }
+
+    def succeeded(self, core: QuadrotorCore, terminated, truncated):
+        """[paper 4.2] The final P reached: terminated without a failure."""
+        return np.asarray(terminated) & (core.failure == Failure.NONE)
+
+    def loaded_mass(self, core: QuadrotorCore):
+        return self.empty_mass * self.payload_factor
+
+
+# ------------------------------------------------------------------------------------- registry
+@dataclass(frozen=True)
+class Mode:
+    """One way to fly a task."""
+
+    control_hz: float
+    """Control rate (Hz)."""
+    time_limit_s: float
+    """The episode's time limit (waypoint) or each leg's (payload course), in seconds."""
+    vehicles: str
+    """Default vehicle set (SPEC 2)."""
+    disturbances: Any
+    """Default disturbances (False, True = the paper's pair, or a mapping of effects)."""
+    source: str
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task in the registry: what builds it, its modes, and its names elsewhere."""
+
+    name: str
+    env_id: str
+    title: str
+    build: Callable[[int], Any]
+    """Steps of the time limit -> the task object."""
+    modes: dict[str, Mode]
+    agile_vehicles: str
+    """The agile vehicle set of this task's experiment (SPEC 10)."""
+    summary_metrics: tuple[str, ...] = field(default=())
+
+    def mode(self, name: str) -> Mode:
+        try:
+            return self.modes[name]
+        except KeyError:
+            raise ValueError(f"mode = {name!r} is unknown for the {self.name} task; choose one of {sorted(self.modes)}") from None
+
+    def setup(self, mode: str = "experiment", vehicles: str | None = None, disturbances: Any = None,
+              control_hz: float | None = None, steps: int | None = None) -> tuple[Any, CoreConfig]:
+        """The task object and the core settings of one environment. ``None`` takes the mode's
+        default; the control rate defaults to the vehicle set's own (agile: 100 Hz) in the
+        experiment mode, else the mode's; the time limit stays in seconds at any rate."""
+        m = self.mode(mode)
+        vehicle_set = m.vehicles if vehicles is None else vehicles
+        if not isinstance(vehicle_set, str):
+            raise ValueError(f"vehicles = {vehicle_set!r} must be the name of a vehicle set")
+        distribution = get_distribution(vehicle_set)
+        if control_hz is None:
+            control_hz = distribution.control_hz if (mode == "experiment" and distribution.control_hz) else m.control_hz
+        config = CoreConfig(control_hz, vehicle_set, m.disturbances if disturbances is None else disturbances)
+        if steps is None:
+            steps = max(1, int(round(m.time_limit_s * float(control_hz))))
+        return self.build(steps), config
+
+
+TASKS: dict[str, TaskSpec] = {
+    "waypoint": TaskSpec(
+        "waypoint", "quadrl/Waypoint-v0", "Waypoint guidance", WaypointTask,
+        modes={
+            "train": Mode(20.0, 60.0, "training", False, "paper 4.1.2: 1200 steps at 20 Hz"),
+            "experiment": Mode(40.0, 12.5, "waypoint-experiment", False, "paper 5: 500 steps at 40 Hz"),
+        },
+        agile_vehicles="agile-waypoint",
+    ),
+    "payload": TaskSpec(
+        "payload", "quadrl/PayloadCourse-v0", "Payload pick-up and drop course", PayloadCourseTask,
+        modes={"experiment": Mode(40.0, 12.5, "payload-experiment", True, "paper 4.2: 500 steps a leg at 40 Hz")},
+        agile_vehicles="agile-payload",
+    ),
+}
+"""Every task by name."""
+
+
+def get_task(name: str) -> TaskSpec:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ValueError(f"task {name!r} is unknown; choose one of {sorted(TASKS)}") from None

@@ -10,18 +10,21 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from quadrl.controllers.base import Controller, Targets
 from quadrl.envs.core import Failure, QuadrotorCore
-from quadrl.envs.gym_envs import PayloadCourseVectorEnv, WaypointVectorEnv
+from quadrl.envs.effects import describe, parse_disturbances
+from quadrl.envs.gym_envs import make_vector_env as _make_task_env
+from quadrl.envs.observation import E_POS
+from quadrl.envs.tasks import TASKS as TASK_REGISTRY
 from quadrl.eval.metrics import final_errors, mean_ci95, mean_std, settling_time
 from quadrl.sim import state as st
 
-TASKS = ("waypoint", "payload")
+TASKS = tuple(TASK_REGISTRY)
 
 
 @dataclass(frozen=True)
@@ -30,8 +33,9 @@ class EvaluationConfig:
 
     task: str = "waypoint"
     """``waypoint`` (the waypoint experiment, 40 Hz, 500 steps) or ``payload`` (the course)."""
-    disturbances: bool | None = None
-    """Sensor noise and motor delay; None: the paper's choice (off for waypoint, on for payload)."""
+    disturbances: Any = None
+    """True (the paper's sensor noise and motor delay), False, a mapping of SPEC 10 effects to
+    severities, or None: the paper's choice (off for waypoint, on for payload)."""
     successes: int = 100
     """Stop after this many successes [paper 5]."""
     max_tests: int = 1000
@@ -42,20 +46,36 @@ class EvaluationConfig:
     vehicles: str | None = None
     """Vehicle set; None: the task's experiment set (SPEC 2)."""
     record_trajectories: bool = False
+    control_hz: float | None = None
+    """Control rate (Hz); None: the vehicle set's (agile: 100) or the task's (40) [SPEC 10]."""
 
     def __post_init__(self):
         if self.task not in TASKS:
             raise ValueError(f"task = {self.task!r} is unknown; choose one of {TASKS}")
         for name, lo in (("successes", 1), ("max_tests", 1), ("batch_size", 1)):
             value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or value < lo:
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value < lo:
                 raise ValueError(f"{name} = {value!r} must be an integer >= {lo}")
-        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+        if isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"seed = {self.seed!r} must be a non-negative integer")
+        # Refuse a bad vehicle set, rate or disturbance mapping now, not after the first batch.
+        TASK_REGISTRY[self.task].setup("experiment", self.vehicles, self.disturbance_spec, self.control_hz)
+        parse_disturbances(self.disturbance_spec, 1)
+
+    @property
+    def disturbance_spec(self):
+        """What the environment gets: the task's default where ``disturbances`` is None."""
+        if self.disturbances is None:
+            return TASK_REGISTRY[self.task].mode("experiment").disturbances
+        return self.disturbances
 
     @property
     def with_disturbances(self) -> bool:
-        return self.task == "payload" if self.disturbances is None else bool(self.disturbances)
+        return bool(parse_disturbances(self.disturbance_spec, 1))
+
+    @property
+    def vehicle_set(self) -> str:
+        return self.vehicles or TASK_REGISTRY[self.task].mode("experiment").vehicles
 
 
 @dataclass
@@ -73,28 +93,34 @@ def test_seed(seed: int, k: int) -> int:
 
 
 def make_vector_env(config: EvaluationConfig, n: int):
-    if config.task == "waypoint":
-        return WaypointVectorEnv(n, mode="experiment", vehicles=config.vehicles, disturbances=config.with_disturbances)
-    return PayloadCourseVectorEnv(n, vehicles=config.vehicles or "payload-experiment", disturbances=config.with_disturbances)
+    return _make_task_env(config.task, n, vehicles=config.vehicles, disturbances=config.disturbance_spec,
+                          control_hz=config.control_hz)
 
 
 def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int, n: int,
-              on_step: Callable[[QuadrotorCore, np.ndarray], None] | None = None) -> tuple[list[dict], list[dict]]:
+              on_step: Callable[[QuadrotorCore, np.ndarray], None] | None = None, *,
+              tests: list[int] | None = None, options: dict | None = None) -> tuple[list[dict], list[dict]]:
     """Fly tests ``first_test .. first_test + n - 1`` together; one row (and, when asked, one
     trajectory) per test. ``on_step(core, ended)`` is called after the reset and after every
     step, ``ended`` marking the vehicles whose flight ended at that step (the core still holds
-    their final state: the autoreset comes with the next step)."""
+    their final state: the autoreset comes with the next step).
+
+    ``tests`` flies those test numbers instead (repeats allowed: the robustness suite flies the
+    same tests at several severities), and ``options`` are the batch's reset options (per-vehicle
+    disturbance severities)."""
+    numbers = list(range(first_test, first_test + n)) if tests is None else [int(t) for t in tests]
+    n = len(numbers)
     env = make_vector_env(config, n)
     core = env.core
-    seeds = [test_seed(config.seed, first_test + k) for k in range(n)]
-    obs, info = env.reset(seed=seeds)
+    seeds = [test_seed(config.seed, t) for t in numbers]
+    obs, info = env.reset(seed=seeds, options=options)
     controller.reset(n, core.dt)
     vehicles = [core.vehicles.as_dict(i) for i in range(n)]
     previous_target = np.full((n, 3), np.nan)
     positions = [core.sim.state[:, st.POS].copy()]
     eulers = [st.quaternion_to_euler(core.sim.state[:, st.QUAT])]
     speeds = [np.linalg.norm(core.sim.state[:, st.VEL], axis=1)]
-    errors = [core.measurement.obs[:, 0:3].copy()]
+    errors = [core.measurement.obs[:, E_POS].copy()]
     active = np.ones(n, dtype=bool)
     if on_step is not None:
         on_step(core, np.zeros(n, dtype=bool))
@@ -112,7 +138,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         positions.append(state[:, st.POS].copy())
         eulers.append(st.quaternion_to_euler(state[:, st.QUAT]))
         speeds.append(np.linalg.norm(state[:, st.VEL], axis=1))
-        errors.append(core.measurement.obs[:, 0:3].copy())
+        errors.append(core.measurement.obs[:, E_POS].copy())
         done = active & (terminated | truncated)
         if on_step is not None:
             on_step(core, done)
@@ -130,7 +156,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         steps = int(outcome["steps"][i])
         success = bool(outcome["success"][i])
         row = {
-            "test": first_test + i, "seed": seeds[i], **vehicles[i], "success": success,
+            "test": numbers[i], "seed": seeds[i], **vehicles[i], "success": success,
             "failure": Failure(int(outcome["failure"][i])).label or "", "duration": steps * dt,
             "settling_time": math.nan, "horizontal_error": math.nan, "vertical_error": math.nan,
             "waypoints_reached": int(outcome["waypoints_reached"][i]) if config.task == "payload" else math.nan,
@@ -142,7 +168,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         rows.append(row)
         if config.record_trajectories:
             trajectories.append({
-                "test": first_test + i, "success": success, "dt": dt,
+                "test": numbers[i], "success": success, "dt": dt,
                 "position": positions[: steps + 1, i], "euler": eulers[: steps + 1, i], "error": errors[: steps + 1, i],
             })
     return rows, trajectories
@@ -185,12 +211,12 @@ def summarize(controller: str, config: EvaluationConfig, rows: list[dict]) -> di
     vertical = mean_std([r["vertical_error"] for r in ok])
     completion_mean, completion_ci = mean_ci95([r["completion_time"] for r in ok])
     completion_std = mean_std([r["completion_time"] for r in ok])[1]
-    return {
+    out = {
         "controller": controller,
         "task": config.task,
         "disturbances": config.with_disturbances,
         "seed": config.seed,
-        "vehicles": config.vehicles or ("waypoint-experiment" if config.task == "waypoint" else "payload-experiment"),
+        "vehicles": config.vehicle_set,
         "target_successes": config.successes,
         "max_tests": config.max_tests,
         "tests": tests,
@@ -206,5 +232,18 @@ def summarize(controller: str, config: EvaluationConfig, rows: list[dict]) -> di
         "completion_time_mean": completion_mean,
         "completion_time_std": completion_std,
         "completion_time_ci95": completion_ci,
-        "config": asdict(config),
+        "config": _config_record(config),
     }
+    if isinstance(config.disturbances, dict) or config.control_hz is not None:
+        out["effects"] = describe(parse_disturbances(config.disturbance_spec, 1))
+        out["control_hz"] = make_vector_env(config, 1).core.config.control_hz
+    return out
+
+
+def _config_record(config: EvaluationConfig) -> dict:
+    """The config as written to summary.json; fields beyond the paper's appear only when set, so
+    the paper's experiments write the same file as before they existed."""
+    record = asdict(config)
+    if record["control_hz"] is None:
+        del record["control_hz"]
+    return record

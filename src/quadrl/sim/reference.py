@@ -39,11 +39,12 @@ def euler_rates_matrix(phi: float, theta: float) -> np.ndarray:
     return np.array([[1.0, sp * tt, cp * tt], [0.0, cp, -sp], [0.0, sp / ct, cp / ct]])
 
 
-def paper_rhs(t, y, mass, inertia, wrench):
-    """Right-hand side of the paper's equations for one vehicle; ``wrench = (F, tau_x, tau_y, tau_z)``."""
+def paper_rhs(t, y, mass, inertia, wrench, external_force=(0.0, 0.0, 0.0)):
+    """Right-hand side of the paper's equations for one vehicle; ``wrench = (F, tau_x, tau_y, tau_z)``,
+    ``external_force`` a world-frame force (N) on the centre of mass (SPEC 10's wind)."""
     nu, omega, phi = y[NU], y[OMEGA], y[PHI]
     rot = st.euler_to_matrix(phi)
-    force = np.array([0.0, 0.0, wrench[0]])
+    force = np.array([0.0, 0.0, wrench[0]]) + rot.T @ np.asarray(external_force, dtype=np.float64)
     torque = np.asarray(wrench[1:])
     dnu = -np.cross(omega, nu) + rot.T @ np.array([0.0, 0.0, -GRAVITY]) + force / mass
     domega = (torque - np.cross(omega, inertia * omega)) / inertia
@@ -67,13 +68,19 @@ class ReferenceSimulator:
     def reset(self, position, euler=(0.0, 0.0, 0.0), body_velocity=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)) -> None:
         self.y = np.concatenate([body_velocity, rates, position, euler]).astype(np.float64)
 
-    def step(self, rpm) -> np.ndarray:
+    def step(self, rpm, force=(0.0, 0.0, 0.0), efficiency=(1.0, 1.0, 1.0, 1.0)) -> np.ndarray:
+        """One control step with ``rpm`` held, an external world-frame ``force`` (N) and per-motor
+        ``efficiency`` (SPEC 10; defaults: the paper's model)."""
         rpm = saturate_rpm(np.asarray(rpm, dtype=np.float64).reshape(4))
         check_finite("rpm", rpm)
+        force = np.asarray(force, dtype=np.float64).reshape(3)
+        efficiency = np.asarray(efficiency, dtype=np.float64).reshape(4)
+        check_finite("force", force)
+        check_finite("efficiency", efficiency)
         v = self.vehicle
-        wrench = rotor_wrench(v.thrust_coeff[0], v.L[0], *rpm)
+        wrench = rotor_wrench(v.thrust_coeff[0], v.L[0], *rpm, *efficiency)
         solver = ode(paper_rhs).set_integrator("vode", method="bdf", nsteps=self.nsteps, rtol=self.rtol, atol=self.atol)
-        solver.set_initial_value(self.y, 0.0).set_f_params(v.m[0], v.inertia[0], wrench)
+        solver.set_initial_value(self.y, 0.0).set_f_params(v.m[0], v.inertia[0], wrench, force)
         self.y = solver.integrate(self.control_dt)
         if not solver.successful():
             raise RuntimeError(f"VODE failed with return code {solver.get_return_code()}")

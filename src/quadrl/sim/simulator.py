@@ -17,7 +17,7 @@ from quadrl._checks import check_finite, check_shape
 from quadrl.sim import state as st
 from quadrl.sim.dynamics import integrate
 from quadrl.sim.motors import saturate_rpm
-from quadrl.sim.vehicle import Vehicles
+from quadrl.sim.vehicle import MAX_RPM, Vehicles
 
 DEFAULT_SUBSTEP_S = 1.0 / 120.0
 """Longest RK4 substep (s) [chosen by the convergence test against the reference integrator,
@@ -41,7 +41,12 @@ class Simulator:
     (:meth:`Vehicles.update`), e.g. for a payload pick-up.
 
     :meth:`step` takes rotor speeds in RPM, ``(N, 4)``. Out-of-range finite speeds are clipped to
-    ``[0, MAX_RPM]`` (motor saturation); non-finite ones raise ``ValueError``.
+    ``[0, motor_cap]`` (motor saturation); non-finite ones raise ``ValueError``.
+
+    Three per-vehicle inputs beside the commands, for the disturbance effects of SPEC 10, read at
+    every step and changed in place by whoever drives the simulator: ``motor_cap`` ``(N,)`` RPM
+    (default the paper's 10646), ``force`` ``(N, 3)`` N on the centre of mass, world frame
+    (default 0), ``efficiency`` ``(N, 4)`` per-motor thrust factor (default 1).
     """
 
     def __init__(self, vehicles: Vehicles, control_dt: float, max_substep: float = DEFAULT_SUBSTEP_S):
@@ -52,6 +57,9 @@ class Simulator:
         self.n_substeps = substeps_for(self.control_dt, max_substep)
         self.state = st.make_state(np.zeros((len(vehicles), 3)))
         self.time = np.zeros(len(vehicles))
+        self.motor_cap = np.full(len(vehicles), MAX_RPM)
+        self.force = np.zeros((len(vehicles), 3))
+        self.efficiency = np.ones((len(vehicles), 4))
 
     @property
     def n(self) -> int:
@@ -71,7 +79,8 @@ class Simulator:
         rpm = np.asarray(rpm, dtype=np.float64)
         check_shape("rpm", rpm, (self.n, 4))
         check_finite("rpm", rpm)
-        integrate(self.state, np.ascontiguousarray(saturate_rpm(rpm)), self.vehicles, self.control_dt, self.n_substeps)
+        rpm = saturate_rpm(rpm, self.motor_cap[:, None])
+        integrate(self.state, np.ascontiguousarray(rpm), self.vehicles, self.control_dt, self.n_substeps, self.force, self.efficiency)
         self.time += self.control_dt
         return self.state
 

@@ -1,0 +1,431 @@
+"""The robustness suite of SPEC 10 (``quadrl stress``): ladders of one disturbance at a time on
+the payload course, where controllers separate.
+
+For each controller, axis and level: ``tests`` flights of the payload course with the paper's
+disturbances (sensor noise 0.05, motor delay 0.5) plus that axis' effect at that level. Test
+``k`` is the same vehicle, start and noise stream for every controller and level (paired), so
+two controllers' rates differ by what they do, not by what they drew. Every level of one axis
+flies in one batch (per-vehicle severities). A test whose loaded vehicle cannot hover at the
+level's motor cap and efficiency is *infeasible*: counted apart, left out of the rate.
+Success rates carry a Wilson 95% interval.
+
+Jobs are (controller, axis) pairs, run in worker processes (one per core, one thread each) or as
+Ray tasks; each writes its own file under ``OUT/jobs`` atomically, so ``--resume`` re-runs only
+what is missing, damaged or of another protocol.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from quadrl.envs.effects import EFFECTS, PAPER_DISTURBANCES
+from quadrl.sim.vehicle import MAX_RPM, get_distribution
+
+WILSON_Z = 1.959963984540054
+"""z of a two-sided 95% interval."""
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One stress axis: an effect and its default ladder (the first level is the paper's condition)."""
+
+    name: str
+    levels: tuple[float, ...]
+    unit: str
+    description: str
+    setting: Callable[[Any], dict]
+    """Level(s) -> the effect mapping added to the paper's pair (a level may be an array)."""
+    integer: bool = False
+
+    def effects(self, level) -> dict:
+        return {**PAPER_DISTURBANCES, **self.setting(level)}
+
+
+AXES: dict[str, Axis] = {
+    a.name: a
+    for a in (
+        Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5), "fraction of the empty mass",
+             "payload picked up (paper 0.3)", lambda v: {"payload": v}),
+        Axis("noise", (0.05, 0.1, 0.2, 0.3, 0.4, 0.6), "std of every observation component",
+             "sensor noise (paper 0.05)", lambda v: {"noise": v}),
+        Axis("motor_delay", (0.5, 0.7, 0.8, 0.9, 0.95, 0.98), "filter memory at 40 Hz",
+             "motor delay (paper 0.5)", lambda v: {"motor_delay": v}),
+        Axis("latency", (0, 1, 2, 3, 4, 6), "control steps", "action latency (paper 0)",
+             lambda v: {"latency": v}, integer=True),
+        Axis("wind", (0.0, 0.05, 0.1, 0.2, 0.3, 0.4), "fraction of the weight",
+             "steady horizontal wind, direction drawn per test", lambda v: {"wind": {"strength": v}}),
+        Axis("gust", (0.0, 0.05, 0.1, 0.2, 0.3, 0.5), "std, fraction of the weight",
+             "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),
+        Axis("motor_fault", (1.0, 0.9, 0.8, 0.7, 0.6, 0.5), "efficiency of one motor",
+             "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}),
+        Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6500.0, 6000.0), "RPM",
+             "motor speed cap (paper model 10646)", lambda v: {"rpm_max": v}),
+        Axis("inertia_scale", (1.0, 0.5, 0.2, 0.1, 0.05, 0.02), "factor on every inertia term",
+             "inertia scaled toward agile vehicles (paper 1)", lambda v: {"inertia_scale": v}),
+    )
+}
+"""Every stress axis by name, in the order of the figure's panels."""
+
+DEFAULT_TESTS = 200
+CHUNK_TESTS = 50
+"""Tests of one axis flown together (times the number of levels) [chosen: keeps a batch near 300
+vehicles, where the simulator is fastest per vehicle, and lets the progress bar move]."""
+
+
+def default_controllers() -> tuple[str, ...]:
+    """Every shipped controller the suite compares (RAPTOR too where its extra is installed)."""
+    names = ["fully-learned", "cascade", "fixed", "pose-pid"]
+    from quadrl.controllers.raptor import raptor_available
+
+    if raptor_available():
+        names.append("raptor")
+    return tuple(names)
+
+
+def parse_levels(items: list[str] | None) -> dict[str, tuple[float, ...]]:
+    """``AXIS=v1,v2,...`` strings to ladders, each checked: a known axis, at least one level,
+    numbers the axis' effect accepts."""
+    out: dict[str, tuple[float, ...]] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"--levels {item!r} must look like AXIS=v1,v2,... (axes: {', '.join(AXES)})")
+        name, _, values = item.partition("=")
+        name = name.strip()
+        if name not in AXES:
+            raise ValueError(f"--levels: unknown axis {name!r}; choose from {', '.join(AXES)}")
+        parts = [v.strip() for v in values.split(",") if v.strip()]
+        if not parts:
+            raise ValueError(f"--levels {name}= is an empty ladder: give at least one level")
+        try:
+            levels = tuple(float(v) for v in parts)
+        except ValueError:
+            raise ValueError(f"--levels {name}={values!r}: every level must be a number") from None
+        out[name] = levels
+    return out
+
+
+@dataclass(frozen=True)
+class StressConfig:
+    """One run of the robustness suite."""
+
+    controllers: tuple[str, ...] = ()
+    """Controller names; empty: :func:`default_controllers`."""
+    axes: tuple[str, ...] = tuple(AXES)
+    levels: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    """Ladders replacing the defaults of some axes."""
+    tests: int = DEFAULT_TESTS
+    """Flights per controller, axis and level."""
+    vehicles: str = "payload-experiment"
+    control_hz: float | None = None
+    """None: the vehicle set's rate (agile: 100 Hz) or the course's 40 Hz."""
+    seed: int = 0
+
+    def __post_init__(self):
+        if not self.axes:
+            raise ValueError(f"axes is empty; choose from {', '.join(AXES)}")
+        for a in self.axes:
+            if a not in AXES:
+                raise ValueError(f"axis {a!r} is unknown; choose from {', '.join(AXES)}")
+        for a, ladder in self.levels.items():
+            if a not in AXES:
+                raise ValueError(f"levels: axis {a!r} is unknown; choose from {', '.join(AXES)}")
+            if not ladder:
+                raise ValueError(f"levels[{a!r}] is an empty ladder: give at least one level")
+            # The effect itself checks each level (range, whole steps) with its own message.
+            from quadrl.envs.effects import parse_disturbances
+
+            for level in ladder:
+                parse_disturbances(AXES[a].setting(level), 1)
+        if isinstance(self.tests, bool) or not isinstance(self.tests, (int, np.integer)) or self.tests < 1:
+            raise ValueError(f"tests = {self.tests!r} must be a whole number >= 1")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed = {self.seed!r} must be a whole number >= 0")
+        get_distribution(self.vehicles)
+        from quadrl.envs.tasks import TASKS
+
+        TASKS["payload"].setup("experiment", self.vehicles, True, self.control_hz)  # checks the rate
+
+    def ladder(self, axis: str) -> tuple[float, ...]:
+        return tuple(self.levels.get(axis, AXES[axis].levels))
+
+    def names(self) -> tuple[str, ...]:
+        return self.controllers or default_controllers()
+
+
+@dataclass(frozen=True)
+class Job:
+    controller: str
+    axis: str
+    levels: tuple[float, ...]
+    tests: int
+    vehicles: str
+    control_hz: float | None
+    seed: int
+
+    @property
+    def key(self) -> str:
+        """What makes a job's file valid for this protocol (its content, not its name)."""
+        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+    @property
+    def flights(self) -> int:
+        return self.tests * len(self.levels)
+
+
+def jobs_for(config: StressConfig) -> list[Job]:
+    return [Job(c, a, config.ladder(a), config.tests, config.vehicles, config.control_hz, config.seed)
+            for c in config.names() for a in config.axes]
+
+
+def wilson(successes: int, n: int, z: float = WILSON_Z) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion; (nan, nan) for n = 0."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _level_options(axis: Axis, level_per_vehicle: np.ndarray) -> dict:
+    """Reset options giving each vehicle its level of the axis' effect."""
+    values = level_per_vehicle.astype(np.int64).tolist() if axis.integer else level_per_vehicle
+    return {"disturbances": axis.setting(values)}
+
+
+def run_job(job: Job, progress: Callable[[int], None] | None = None) -> dict:
+    """Fly one (controller, axis) job: every level, ``job.tests`` tests each, in chunks. Returns
+    the job's record (counts per level)."""
+    from quadrl import controllers
+    from quadrl.eval.protocol import EvaluationConfig, fly_batch
+
+    axis = AXES[job.axis]
+    controller = controllers.load(job.controller)
+    config = EvaluationConfig(task="payload", disturbances=axis.effects(job.levels[0]), seed=job.seed,
+                              vehicles=job.vehicles, control_hz=job.control_hz)
+    levels = np.asarray(job.levels, dtype=np.float64)
+    counts = {lv: {"tests": 0, "successes": 0, "infeasible": 0, "infeasible_successes": 0} for lv in range(len(levels))}
+    started = time.perf_counter()
+    for first in range(0, job.tests, CHUNK_TESTS):
+        tests = list(range(first, min(job.tests, first + CHUNK_TESTS)))
+        per_level = np.repeat(np.arange(len(levels)), len(tests))
+        numbers = tests * len(levels)
+        feasible: list[np.ndarray] = []
+
+        def on_step(core, ended):
+            if not feasible:
+                feasible.append(core.feasible().copy())
+
+        rows, _ = fly_batch(controller, config, 0, len(numbers), on_step, tests=numbers,
+                            options=_level_options(axis, levels[per_level]))
+        for k, row in enumerate(rows):
+            c = counts[int(per_level[k])]
+            c["tests"] += 1
+            if not feasible[0][k]:
+                c["infeasible"] += 1
+                c["infeasible_successes"] += bool(row["success"])
+            else:
+                c["successes"] += bool(row["success"])
+        if progress is not None:
+            progress(len(numbers))
+    return {"job": asdict(job), "key": job.key, "wall_time_s": time.perf_counter() - started,
+            "counts": [counts[i] for i in range(len(levels))]}
+
+
+def job_path(out: Path, job: Job) -> Path:
+    return out / "jobs" / f"{job.controller}-{job.axis}.json"
+
+
+def load_job(path: Path, job: Job) -> dict | None:
+    """A finished job's record, or None when it is missing, damaged or of another protocol."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("key") != job.key or record.get("job") != asdict(job):
+        return None
+    counts = record.get("counts")
+    if not isinstance(counts, list) or len(counts) != len(job.levels):
+        return None
+    if any(not isinstance(c, dict) or c.get("tests") != job.tests for c in counts):
+        return None
+    return record
+
+
+def rows_from(records: list[dict]) -> list[dict]:
+    """The stress.csv rows of finished job records."""
+    rows = []
+    for rec in records:
+        job = rec["job"]
+        for level, c in zip(job["levels"], rec["counts"]):
+            feasible = c["tests"] - c["infeasible"]
+            lo, hi = wilson(c["successes"], feasible)
+            rows.append({
+                "controller": job["controller"], "axis": job["axis"], "level": level, "tests": c["tests"],
+                "successes": c["successes"], "infeasible": c["infeasible"],
+                "success_rate": c["successes"] / feasible if feasible else float("nan"),
+                "ci_low": lo, "ci_high": hi,
+            })
+    return rows
+
+
+def thresholds(rows: list[dict]) -> dict:
+    """For each controller and axis, the first level of the ladder where its success rate falls
+    below 90% and below 50% (None: never on this ladder)."""
+    out: dict = {}
+    for row in rows:
+        entry = out.setdefault(row["controller"], {}).setdefault(row["axis"], {"below_90": None, "below_50": None})
+        rate = row["success_rate"]
+        for key, bound in (("below_90", 0.9), ("below_50", 0.5)):
+            if entry[key] is None and rate == rate and rate < bound:
+                entry[key] = row["level"]
+    return out
+
+
+def _init_worker() -> None:
+    # One core each: the workers together use the machine's cores, never more.
+    os.environ["OMP_NUM_THREADS"] = "1"
+    from quadrl.parallel import set_sim_threads
+
+    set_sim_threads(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    try:
+        from quadrl.procs import die_with_parent
+    except ImportError:
+        return
+    die_with_parent()
+
+
+def _run_job_file(job: Job, path: str) -> dict:
+    from quadrl.io import write_json
+
+    record = run_job(job)
+    write_json(path, record)
+    return record
+
+
+def run_jobs(jobs: list[Job], out: Path, *, backend: str = "local", workers: int | None = None,
+             progress: bool = True, resume: bool = False) -> list[dict]:
+    """Run the jobs (reusing valid finished ones with ``resume``); records in the jobs' order."""
+    from tqdm.auto import tqdm
+
+    from quadrl.parallel import available_cores
+
+    records: dict[int, dict] = {}
+    todo = []
+    for i, job in enumerate(jobs):
+        rec = load_job(job_path(out, job), job) if resume else None
+        if rec is not None:
+            records[i] = rec
+        else:
+            todo.append(i)
+    total = sum(j.flights for j in jobs)
+    bar = tqdm(total=total, initial=sum(jobs[i].flights for i in records), desc="stress", unit="test",
+               disable=not progress, smoothing=0.05)
+    with bar:
+        if backend == "ray":
+            records.update(_run_ray(jobs, todo, out, bar))
+        elif backend == "local":
+            n_workers = workers or min(available_cores(), max(1, len(todo)))
+            if n_workers <= 1 or len(todo) <= 1:
+                _init_threads_here()
+                for i in todo:
+                    record = run_job(jobs[i], bar.update)
+                    from quadrl.io import write_json
+
+                    write_json(job_path(out, jobs[i]), record)
+                    records[i] = record
+            else:
+                with ProcessPoolExecutor(n_workers, initializer=_init_worker) as pool:
+                    futures = {pool.submit(_run_job_file, jobs[i], str(job_path(out, jobs[i]))): i for i in todo}
+                    pending = set(futures)
+                    while pending:
+                        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        for f in done:
+                            i = futures[f]
+                            records[i] = f.result()
+                            bar.update(jobs[i].flights)
+        else:
+            raise ValueError(f"backend = {backend!r} must be 'local' or 'ray'")
+    return [records[i] for i in range(len(jobs))]
+
+
+def _init_threads_here() -> None:
+    try:
+        import torch
+
+        from quadrl.parallel import available_cores
+
+        torch.set_num_threads(max(1, available_cores()))
+    except ImportError:
+        pass
+
+
+def _run_ray(jobs: list[Job], todo: list[int], out: Path, bar) -> dict[int, dict]:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs Ray: pip install 'quadrl[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(ignore_reinit_error=True, include_dashboard=False, log_to_driver=False)
+
+    @ray.remote(num_cpus=1)
+    def remote(job: Job, path: str) -> dict:
+        _init_worker()
+        return _run_job_file(job, path)
+
+    refs = {remote.remote(jobs[i], str(job_path(out, jobs[i]))): i for i in todo}
+    records = {}
+    pending = list(refs)
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        for ref in done:
+            i = refs[ref]
+            records[i] = ray.get(ref)
+            bar.update(jobs[i].flights)
+    return records
+
+
+def stress(config: StressConfig, out: str | Path, *, backend: str = "local", workers: int | None = None,
+           progress: bool = True, resume: bool = False, command: str = "") -> dict:
+    """Run the suite and write ``stress.csv``, ``stress.json`` and ``stress.png`` under ``out``."""
+    from quadrl.io import git_commit, write_csv, write_json
+
+    out = Path(out)
+    started = time.perf_counter()
+    jobs = jobs_for(config)
+    records = run_jobs(jobs, out, backend=backend, workers=workers, progress=progress, resume=resume)
+    rows = rows_from(records)
+    write_csv(out / "stress.csv", rows)
+    meta = {
+        "command": command, "commit": git_commit(), "config": {**asdict(config), "controllers": list(config.names())},
+        "ladders": {a: list(config.ladder(a)) for a in config.axes},
+        "axes": {a: {"unit": AXES[a].unit, "description": AXES[a].description} for a in config.axes},
+        "base_disturbances": PAPER_DISTURBANCES, "thresholds": thresholds(rows),
+        "wall_time_s": time.perf_counter() - started, "backend": backend,
+    }
+    write_json(out / "stress.json", meta)
+    from quadrl.report.stress_figure import plot_stress
+
+    plot_stress(rows, out / "stress.png", units={a: AXES[a].unit for a in config.axes})
+    meta["rows"] = rows
+    return meta
+
+
+__all__ = ["AXES", "EFFECTS", "StressConfig", "parse_levels", "stress", "wilson"]

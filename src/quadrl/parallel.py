@@ -1,0 +1,65 @@
+"""How many cores the batched simulator may use, set once per process.
+
+The integrator splits a large batch over numba threads (vehicles are independent, so the split
+changes no number). Processes that already run side by side (the stress and reproduce workers,
+multi-run training) set it to one each, so that together they never ask for more cores than the
+machine has; a single process uses every core it may run on. ``QUADRL_SIM_THREADS`` overrides.
+"""
+
+from __future__ import annotations
+
+import os
+
+PARALLEL_MIN_BATCH = 256
+"""Below this many vehicles a step is too short for threads to pay [chosen: measured with
+benchmarks/env_throughput.py, where one thread wins at 128 vehicles and two win at 512]."""
+
+_threads: int | None = None
+
+
+def available_cores() -> int:
+    """Cores this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def sim_threads() -> int:
+    """Threads the integrator may use in this process."""
+    global _threads
+    if _threads is None:
+        env = os.environ.get("QUADRL_SIM_THREADS")
+        if env is not None:
+            try:
+                value = int(env)
+            except ValueError:
+                raise ValueError(f"QUADRL_SIM_THREADS = {env!r} must be a whole number >= 1") from None
+            if value < 1:
+                raise ValueError(f"QUADRL_SIM_THREADS = {env!r} must be a whole number >= 1")
+            _threads = value
+        else:
+            _threads = available_cores()
+    return _threads
+
+
+def set_sim_threads(n: int) -> None:
+    """Limit the integrator to ``n`` threads in this process (workers call it with 1)."""
+    global _threads
+    if not isinstance(n, int) or n < 1:
+        raise ValueError(f"simulator threads = {n!r} must be a whole number >= 1")
+    _threads = n
+
+
+def parallel_chunks(n_vehicles: int) -> int:
+    """Chunks to split a batch of ``n_vehicles`` into: 1 (serial) for small batches."""
+    if n_vehicles < PARALLEL_MIN_BATCH:
+        return 1
+    threads = sim_threads()
+    if threads <= 1:
+        return 1
+    import numba  # already imported by the integrator; here for its thread count
+
+    usable = min(threads, numba.config.NUMBA_NUM_THREADS)
+    numba.set_num_threads(usable)
+    return usable
