@@ -15,7 +15,7 @@ import tempfile
 import numpy as np
 
 from quadrl.rl.sac import PRESETS, preset
-from quadrl.rl.train import TrainConfig, new_state, save_checkpoint
+from quadrl.rl.train import CHECKPOINT, TrainConfig, new_state, save_checkpoint
 
 
 def _rss_mb() -> float:
@@ -37,7 +37,7 @@ def main() -> None:
                          next_obs=np.ones((k, 12), np.float32), terminated=np.zeros(k, np.float32))
     print(f"{args.preset}: with {state.buffer.size} transitions {_rss_mb():.0f} MB")
     with tempfile.TemporaryDirectory() as tmp:
-        save_checkpoint(pathlib.Path(tmp) / "checkpoint.pt", state, config)
+        save_checkpoint(pathlib.Path(tmp) / CHECKPOINT, state, config)
     print(f"{args.preset}: peak with a checkpoint write {_rss_mb():.0f} MB")
 
 

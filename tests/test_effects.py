@@ -11,7 +11,7 @@ import quadrl  # noqa: F401
 from quadrl.envs.effects import EFFECTS, PAPER_DISTURBANCES, effect_table, parse_disturbances
 from quadrl.envs.gym_envs import PayloadCourseVectorEnv, WaypointEnv, WaypointVectorEnv
 from quadrl.sim.motors import rpm_to_normalized
-from quadrl.sim.vehicle import GRAVITY, MAX_RPM
+from quadrl.sim.vehicle import GRAVITY
 
 HOVER_VEHICLE = {"d": 10.0, "r": 0.1, "L": 0.3, "m": 1.2}  # hovers at action 0 exactly
 
@@ -246,7 +246,7 @@ def test_bad_reset_severities_are_refused():
 
 def test_every_effect_is_documented_and_parses_its_neutral_value():
     table = effect_table()
-    assert [row["effect"] for row in table] == list(EFFECTS)
+    assert [row["effect"].strip("`") for row in table] == list(EFFECTS)
     for key, cls in EFFECTS.items():
         assert cls.__doc__ and cls.unit and cls.summary
         assert parse_disturbances({key: cls.neutral}, 2)[key]

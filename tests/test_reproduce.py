@@ -11,6 +11,8 @@ import subprocess
 
 import pytest
 
+from quadrl.eval.stress import AXES
+
 from quadrl.cli import main
 from quadrl.eval.protocol import EvaluationConfig, EvaluationResult
 from quadrl.report import tables
@@ -26,16 +28,33 @@ from quadrl.report.figures import wilson_interval
 
 FIGURES = (
     "success-maps-waypoint.png", "success-maps-payload.png", "waypoint-position.png", "waypoint-attitude.png",
-    "training-curves.png", "payload-heatmap-xy.png", "payload-heatmap-xz.png", "fixed-vs-randomized.png",
+    "training-curves.png", "payload-heatmap-xy.png", "payload-heatmap-xz.png", "fixed-vs-randomized.png", "stress.png",
 )
 
 
 @pytest.fixture(scope="module")
 def tiny_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
-    code = main(["reproduce", "--successes", "2", "--max-tests", "3", "--map-tests", "4", "--out", str(out), "--quiet"])
+    code = main(["reproduce", "--successes", "2", "--max-tests", "3", "--map-tests", "4", "--stress-tests", "2",
+                 "--out", str(out), "--quiet"])
     assert code == 0
     return out
+
+
+def test_reproduce_has_the_robustness_section(tiny_report):
+    out = tiny_report
+    with open(out / "stress" / "stress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert {r["axis"] for r in rows} == set(AXES)
+    assert all(int(r["tests"]) == 2 for r in rows)
+    for name in ("agile", "stress", "randomization"):
+        assert (out / "tables" / f"{name}.csv").stat().st_size > 0
+    for controller in CONTROLLERS:
+        for experiment in ("agile-waypoint", "agile-payload"):
+            summary = json.loads((out / "experiments" / controller / experiment / "summary.json").read_text())
+            assert summary["control_hz"] == 100.0 and summary["vehicles"].startswith("agile-")
+    report = (out / "report.md").read_text()
+    assert "## Beyond the paper: robustness" in report and "## Beyond the paper: agile vehicles" in report
 
 
 def test_reproduce_writes_every_file(tiny_report):
@@ -178,7 +197,7 @@ def test_retrain_pipeline_on_a_tiny_budget(tmp_path):
     from quadrl.report.reproduce import RetrainConfig, reproduce_with_retraining
 
     retrain = RetrainConfig(runs=2, episodes=2, tune_iterations=2, selection_tests=2)
-    config = ReproduceConfig(successes=1, max_tests=2, map_tests=2)
+    config = ReproduceConfig(successes=1, max_tests=2, map_tests=2, stress_tests=0)
     meta = reproduce_with_retraining(config, retrain, tmp_path, progress=False)
     made = tmp_path / "retrain"
     for controller in ("pose-pid", "velocity-pid"):

@@ -33,14 +33,14 @@ def test_resume_continues_exactly(tmp_path):
     assert resumed.gradient_steps == whole.gradient_steps > 0
     for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
         assert torch.equal(a, b)
-    assert (tmp_path / "b" / "policy.pt").exists()
+    assert (tmp_path / "b" / "policy.safetensors").exists()
     assert [m["episode"] for m in resumed.metrics] == [m["episode"] for m in whole.metrics]
 
 
 def test_interrupted_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypatch):
     config = TrainConfig("fully-learned", TINY, seed=2, test_every=100, checkpoint_every=2)
     train(config, tmp_path, progress=False, stop_after_episodes=2)
-    before = (tmp_path / "checkpoint.pt").read_bytes()
+    before = (tmp_path / "checkpoint.ckpt").read_bytes()
 
     def crash(fd):
         raise OSError("disk pulled out mid-write")
@@ -48,9 +48,9 @@ def test_interrupted_checkpoint_write_leaves_the_previous_one(tmp_path, monkeypa
     monkeypatch.setattr(os, "fsync", crash)
     with pytest.raises(OSError):
         train(config, tmp_path, resume=True, progress=False)
-    assert (tmp_path / "checkpoint.pt").read_bytes() == before
+    assert (tmp_path / "checkpoint.ckpt").read_bytes() == before
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
-    state, _ = load_checkpoint(tmp_path / "checkpoint.pt")
+    state, _ = load_checkpoint(tmp_path / "checkpoint.ckpt")
     assert state.episodes >= 2
 
 
@@ -66,13 +66,13 @@ def test_kill_9_then_resume(tmp_path):
     )
     proc = subprocess.Popen([sys.executable, "-c", code])
     deadline = time.time() + 120
-    while not (out / "checkpoint.pt").exists() and time.time() < deadline:
+    while not (out / "checkpoint.ckpt").exists() and time.time() < deadline:
         time.sleep(0.2)
     time.sleep(1.0)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    assert (out / "checkpoint.pt").exists(), "no checkpoint before the kill"
-    saved, config = load_checkpoint(out / "checkpoint.pt")
+    assert (out / "checkpoint.ckpt").exists(), "no checkpoint before the kill"
+    saved, config = load_checkpoint(out / "checkpoint.ckpt")
     assert saved.episodes < 400
     logged = [m["episode"] for m in saved.metrics]
     state = train(replace(config), out, resume=True, progress=False)

@@ -1,4 +1,8 @@
-"""The ``quadrl`` command. Each subcommand parses its arguments and calls one plain function."""
+"""The ``quadrl`` command. Each subcommand parses its arguments and calls one plain function.
+
+Building the parser imports nothing heavy (choices come from :mod:`quadrl.names`), so ``--help``
+is instant; every option's value is checked (:mod:`quadrl.cli_checks`) before a command starts.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +10,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from quadrl import __version__
+from quadrl import __version__, names
+from quadrl import cli_checks as checks
 
 
 def _summary_table(summary: dict) -> str:
@@ -36,17 +41,21 @@ def _summary_table(summary: dict) -> str:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
+    disturbed = args.task == "payload" if args.disturbances is None else args.disturbances
+    default_out = Path("results") / "evaluate" / f"{args.controller}-{args.task}{'-disturbed' if disturbed else ''}"
+    out = checks.output_dir("--out", default_out) if args.out is None else args.out
+
     from quadrl import controllers
     from quadrl.eval.protocol import EvaluationConfig, evaluate
     from quadrl.io import write_csv, write_json, write_npz
 
     config = EvaluationConfig(
-        task=args.task, disturbances=args.disturbances, successes=args.successes, max_tests=args.max_tests,
+        task=args.task, disturbances=_disturbances(args), successes=args.successes, max_tests=args.max_tests,
         batch_size=args.batch_size, seed=args.seed, vehicles=args.vehicles, record_trajectories=args.trajectories,
+        control_hz=args.control_hz,
     )
     controller = controllers.load(args.controller)
     result = evaluate(controller, config, progress=not args.quiet)
-    out = Path(args.out) if args.out else Path("results") / "evaluate" / f"{args.controller}-{args.task}{'-disturbed' if config.with_disturbances else ''}"
     write_csv(out / "tests.csv", result.rows)
     write_json(out / "summary.json", result.summary)
     if args.trajectories:
@@ -59,7 +68,45 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _disturbances(args: argparse.Namespace):
+    """--disturbances and every --disturbance KEY=VALUE as one ``disturbances=`` value: the
+    assignments go on top of the paper's pair when disturbances are on (the task's default or
+    --disturbances), on top of nothing with --no-disturbances."""
+    if not args.disturbance:
+        return args.disturbances
+    from quadrl.envs.effects import PAPER_DISTURBANCES, parse_assignments
+
+    on = args.task == "payload" if args.disturbances is None else args.disturbances
+    return parse_assignments(args.disturbance, PAPER_DISTURBANCES if on else {})
+
+
+def cmd_stress(args: argparse.Namespace) -> int:
+    from quadrl.eval.stress import StressConfig, parse_levels, stress
+
+    config = StressConfig(
+        controllers=tuple(args.controllers or ()), axes=tuple(args.axes or names.STRESS_AXES),
+        levels=parse_levels(args.levels), tests=args.tests, vehicles=args.vehicles, control_hz=args.control_hz,
+        seed=args.seed,
+    )
+    if args.backend == "ray":
+        _require_ray("--backend ray")
+    meta = stress(config, args.out, backend=args.backend, workers=args.workers, progress=not args.quiet,
+                  resume=args.resume, command="quadrl " + " ".join(args.argv))
+    from quadrl.report.stress_figure import LABELS
+
+    print(f"{'controller':18s} {'axis':14s} " + "level: success rate")
+    for controller in config.names():
+        for axis in config.axes:
+            cells = [f"{r['level']:g}: {r['success_rate']:.0%}" for r in meta["rows"]
+                     if r["controller"] == controller and r["axis"] == axis]
+            print(f"{LABELS.get(controller, controller):18s} {axis:14s} " + "  ".join(cells))
+    print(f"wrote {args.out}/stress.csv, stress.json and stress.png in {meta['wall_time_s'] / 60:.1f} min")
+    return 0
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
+    out = checks.output_file("--out", Path("results") / "tune" / f"{args.controller}.json") if args.out is None else args.out
+
     from quadrl.tune.cmaes import TuneConfig, log_path, tune
     from quadrl.tune.plots import plot_fitness
 
@@ -67,7 +114,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
         controller=args.controller, iterations=args.iterations, seed=args.seed, vehicles=args.vehicles,
         popsize=args.popsize, checkpoint_every=args.checkpoint_every, workers=args.workers,
     )
-    out = Path(args.out) if args.out else Path("results") / "tune" / f"{args.controller}.json"
     gains = tune(config, out, resume=args.resume, progress=not args.quiet)
     figure = plot_fitness({args.controller: log_path(out)}, out.with_name(out.stem + ".fitness.png"))
     print(f"best fitness {gains.provenance['best_fitness']:.6g} after {gains.provenance['iterations']} iterations "
@@ -78,28 +124,60 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+def validate_train(args: argparse.Namespace) -> None:
+    if args.velocity_gains is not None and args.controller != "cascade":
+        raise ValueError(f"velocity_gains (--velocity-gains) is for the cascade only, not controller = {args.controller!r}")
+    if args.backend == "ray":
+        _require_ray("--backend ray")
+    if args.velocity_gains is not None:
+        from quadrl.controllers.pose_pid import VelocityPID
+
+        VelocityPID(args.velocity_gains)  # a missing or bad gains file fails here, not after the first episodes
+
+
 def cmd_train(args: argparse.Namespace) -> int:
+    out = checks.output_dir("--out", Path("results") / "train" / f"{args.controller}-{args.preset}") if args.out is None else args.out
+
     from quadrl.rl.runs import run_all, select_best
     from quadrl.rl.sac import preset
     from quadrl.rl.train import TrainConfig, train
 
-    overrides = {"episodes": args.episodes} if args.episodes else {}
+    overrides = {"episodes": args.episodes} if args.episodes is not None else {}
     config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed,
                          velocity_gains=args.velocity_gains)
-    out = Path(args.out) if args.out else Path("results") / "train" / f"{args.controller}-{args.preset}"
     if args.runs == 1 and args.backend == "local":
         state = train(config, out, resume=args.resume, progress=not args.quiet)
         last = state.metrics[-1] if state.metrics else {}
         print(f"{args.controller} ({args.preset}): {state.episodes} episodes, {state.env_steps} steps, "
               f"{state.gradient_steps} gradient steps, {state.wall_time_s / 60:.1f} min; "
               f"last test: success {last.get('test_success', float('nan')):.0%}, error {last.get('test_error', float('nan')):.3f} m")
-        print(f"wrote {out}/policy.pt, metrics.csv, checkpoint.pt")
+        from quadrl.rl.train import CHECKPOINT, POLICY
+
+        print(f"wrote {out}/{POLICY}, metrics.csv, {CHECKPOINT}")
         return 0
     policies = run_all(config, args.runs, out, backend=args.backend, resume=args.resume)
     summary = select_best(args.controller, policies, out=out)
     print(f"selected run {summary['selected']} (payload success {summary['selection_success_rate'][summary['selected']]:.1%} "
           f"on the selection set, {summary['report_success_rate']:.1%} on the report set); wrote {out}/selection.json")
     return 0
+
+
+RETRAIN_DEFAULTS = {"preset": "fast", "runs": 10, "episodes": None, "tune_iterations": 1000, "backend": "local"}
+"""``quadrl reproduce --retrain`` options and their defaults [paper 5: 10 runs; paper 4.1.1: 1000
+CMA-ES iterations]; given without ``--retrain`` they are refused, not ignored."""
+
+
+def validate_reproduce(args: argparse.Namespace) -> None:
+    given = [f"--{k.replace('_', '-')}" for k in RETRAIN_DEFAULTS if getattr(args, k) is not None]
+    if given and not args.retrain:
+        raise ValueError(f"{', '.join(given)}: only with --retrain (they set the re-tuning and re-training); add --retrain or drop them")
+    for key, default in RETRAIN_DEFAULTS.items():
+        if getattr(args, key) is None:
+            setattr(args, key, default)
+    if args.max_tests < args.successes:
+        raise ValueError(f"--max-tests = {args.max_tests} must be >= --successes = {args.successes}")
+    if args.retrain and args.backend == "ray":
+        _require_ray("--backend ray")
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -111,7 +189,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     )
 
     config = ReproduceConfig(seed=args.seed, successes=args.successes, max_tests=args.max_tests, map_tests=args.map_tests,
-                             controllers=tuple(c for c in CONTROLLERS if c in (args.controllers or CONTROLLERS)))
+                             controllers=tuple(c for c in CONTROLLERS if c in (args.controllers or CONTROLLERS)),
+                             stress_tests=args.stress_tests)
     command = "quadrl " + " ".join(args.argv)
     if args.retrain:
         retrain_config = RetrainConfig(preset=args.preset, runs=args.runs, tune_iterations=args.tune_iterations,
@@ -148,6 +227,30 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _require_ray(option: str) -> None:
+    import importlib.util
+
+    if importlib.util.find_spec("ray") is None:
+        raise ValueError(f"{option} needs Ray, which is not installed; pip install 'quadrl[ray]' or use --backend local")
+
+
+def _arg(parser: argparse.ArgumentParser, *flags: str, check: checks.Check | None = None, **kwargs) -> argparse.Action:
+    """``parser.add_argument``; ``check`` (see :mod:`quadrl.cli_checks`) runs on the value in
+    :func:`main`, before the command starts."""
+    action = parser.add_argument(*flags, **kwargs)
+    if check is not None:
+        parser.set_defaults(checks=(*(parser.get_default("checks") or ()), (action.dest, flags[0], check)))
+    return action
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from quadrl.deploy import export
+
+    written = export(args.controller, args.format, args.out, policy=args.policy)
+    print(f"exported {args.controller} ({args.policy or 'shipped policy'}) as {args.format}: wrote "
+          + " and ".join(str(p) for p in written))
+    return 0
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadrl",
@@ -155,87 +258,179 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"quadrl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    count, seed = checks.COUNT, checks.SEED
 
-    from quadrl import controllers
-
-    ev = sub.add_parser("evaluate", help="score a controller on a task with the paper's protocol (SPEC 8)")
-    ev.add_argument("--controller", required=True, choices=controllers.available(), help="controller name")
-    ev.add_argument("--task", required=True, choices=("waypoint", "payload"))
-    ev.add_argument("--disturbances", action=argparse.BooleanOptionalAction, default=None,
-                    help="sensor noise and motor delay (default: off for waypoint, on for payload, as the paper)")
-    ev.add_argument("--successes", type=int, default=100, help="stop after this many successes (default 100)")
-    ev.add_argument("--max-tests", type=int, default=1000, help="cap on the number of tests (default 1000)")
-    ev.add_argument("--batch-size", type=int, default=128, help="vehicles flown in parallel (does not change results)")
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--vehicles", default=None, help="vehicle set (default: the task's experiment set)")
-    ev.add_argument("--trajectories", action="store_true", help="also write every flight's trajectory (npz)")
-    ev.add_argument("--out", default=None, help="output folder (default results/evaluate/CONTROLLER-TASK)")
-    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    ev = sub.add_parser("evaluate", help="score a controller on a task with the paper's protocol (SPEC 8)",
+                        description="Fly tests of a controller on a task until --successes successes or --max-tests "
+                                    "tests, and write per-test rows (tests.csv) and a summary (summary.json) under --out.")
+    _arg(ev, "--controller", required=True, choices=names.CONTROLLERS, help="controller to score (required)")
+    _arg(ev, "--task", required=True, choices=names.TASKS,
+         help="waypoint: fly 1 m to a target and hold, 12.5 s; payload: the five-waypoint course with a payload (required)")
+    _arg(ev, "--disturbances", action=argparse.BooleanOptionalAction, default=None,
+         help="sensor noise and motor delay (default: off for waypoint, on for payload, as the paper)")
+    _arg(ev, "--successes", type=int, default=100, check=count, help="stop after this many successes, >= 1 (default %(default)s, the paper's)")
+    _arg(ev, "--max-tests", type=int, default=1000, check=count, help="... or after this many tests, >= 1 (default %(default)s)")
+    _arg(ev, "--batch-size", type=int, default=128, check=checks.integer(1, 4096),
+         help="vehicles flown in parallel, 1 to 4096 (default %(default)s; does not change the results)")
+    _arg(ev, "--seed", type=int, default=0, check=seed,
+         help=f"seed of the test vehicles and starts, 0 to {checks.SEED_MAX} (default %(default)s; same seed, same numbers)")
+    _arg(ev, "--vehicles", default=None, choices=names.VEHICLE_SETS,
+         help="vehicle set (default: the task's experiment set; agile-waypoint and agile-payload are SPEC 10's agile ones)")
+    _arg(ev, "--control-hz", type=float, default=None, check=checks.control_hz,
+         help="control rate in Hz, 1 to 1000 (default: 100 on agile sets, else 40, as SPEC 10 and the paper)")
+    _arg(ev, "--disturbance", action="append", default=[], metavar="KEY=VALUE",
+         help="add a SPEC 10 effect, repeatable: noise=0.1, motor_delay=0.7, latency=2, wind=0.1 (steady, drawn "
+              "direction), wind.gust=0.05, wind.mean=[0.1,0,0], motor_fault=0.7, motor_fault.motor=2, rpm_max=8000, "
+              "inertia_scale=0.5, payload=0.6; on top of the paper's pair when disturbances are on")
+    _arg(ev, "--trajectories", action="store_true", help="also write every flight's trajectory (trajectories.npz)")
+    _arg(ev, "--out", default=None, check=checks.output_dir,
+         help="output folder, created if missing (default results/evaluate/CONTROLLER-TASK[-disturbed])")
+    _arg(ev, "--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(func=cmd_evaluate)
 
-    tu = sub.add_parser("tune", help="tune PID gains with CMA-ES as the paper does (SPEC 6)")
-    tu.add_argument("controller", choices=("pose-pid", "velocity-pid"))
-    tu.add_argument("--iterations", type=int, default=1000, help="CMA-ES iterations (default 1000, the paper's)")
-    tu.add_argument("--seed", type=int, default=1, help="pycma seed (>= 1)")
-    tu.add_argument("--vehicles", type=int, default=100, help="evaluation vehicles (default 100, the paper's)")
-    tu.add_argument("--popsize", type=int, default=None, help="candidates per iteration (default: pycma's)")
-    tu.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints")
-    tu.add_argument("--workers", type=int, default=0, help="processes (default: one per core)")
-    tu.add_argument("--out", default=None, help="gains file to write (default results/tune/CONTROLLER.json)")
-    tu.add_argument("--resume", action="store_true", help="continue from the checkpoint beside --out")
-    tu.add_argument("--quiet", action="store_true", help="no progress bar")
+    tu = sub.add_parser("tune", help="tune PID gains with CMA-ES as the paper does (SPEC 6)",
+                        description="Tune a PID's 12 gains (and the pose PID's trajectory) with CMA-ES on the paper's "
+                                    "fitness; writes the gains file --out, its fitness log and a fitness plot beside it.")
+    _arg(tu, "controller", choices=names.PID_CONTROLLERS, help="the PID to tune")
+    _arg(tu, "--iterations", type=int, default=1000, check=count, help="CMA-ES iterations, >= 1 (default %(default)s, the paper's)")
+    _arg(tu, "--seed", type=int, default=1, check=checks.integer(1, checks.SEED_MAX),
+         help=f"pycma seed, 1 to {checks.SEED_MAX} (default %(default)s; pycma reads 0 as 'from the clock')")
+    _arg(tu, "--vehicles", type=int, default=100, check=checks.integer(1, 1000),
+         help="evaluation vehicles, 1 to 1000 (default %(default)s, the paper's)")
+    _arg(tu, "--popsize", type=int, default=None, check=checks.integer(2, 200),
+         help="candidates per iteration, 2 to 200 (default: pycma's, 4 + 3 ln(dimension) = 11)")
+    _arg(tu, "--checkpoint-every", type=int, default=10, check=count, help="iterations between checkpoints, >= 1 (default %(default)s)")
+    _arg(tu, "--workers", type=int, default=0, check=checks.workers, help="processes, 0 to the number of cores (default 0: one per core)")
+    _arg(tu, "--out", default=None, check=checks.output_file,
+         help="gains file to write, its folder created if missing (default results/tune/CONTROLLER.json)")
+    _arg(tu, "--resume", action="store_true", help="continue from the checkpoint beside --out")
+    _arg(tu, "--quiet", action="store_true", help="no progress bar")
     tu.set_defaults(func=cmd_tune)
 
-    from quadrl.rl.sac import PRESETS
-
-    tr = sub.add_parser("train", help="train a learned controller with SAC (SPEC 7)")
-    tr.add_argument("--controller", required=True, choices=("fully-learned", "fixed", "cascade"))
-    tr.add_argument("--preset", default="fast", choices=sorted(PRESETS), help="hyperparameters (default fast; paper = SPEC 7 exactly)")
-    tr.add_argument("--episodes", type=int, default=None, help="override the preset's episode count")
-    tr.add_argument("--runs", type=int, default=1, help="independent runs; more than one selects the best on the payload course")
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--backend", default="local", choices=("local", "ray"), help="local processes or Ray tasks")
-    tr.add_argument("--velocity-gains", default=None, help="cascade: the velocity PID's gains file (default: the shipped tuned-velocity)")
-    tr.add_argument("--resume", action="store_true", help="continue from the checkpoint(s) in --out")
-    tr.add_argument("--out", default=None, help="output folder (default results/train/CONTROLLER-PRESET)")
-    tr.add_argument("--quiet", action="store_true")
-    tr.set_defaults(func=cmd_train)
-
-    from quadrl.report.experiments import CONTROLLERS
+    tr = sub.add_parser("train", help="train a learned controller with SAC (SPEC 7)",
+                        description="Train a learned controller with SAC; writes policy.safetensors, metrics.csv and a checkpoint "
+                                    "under --out (run-K/ folders and selection.json with --runs > 1).")
+    _arg(tr, "--controller", required=True, choices=names.LEARNED_CONTROLLERS, help="controller to train (required)")
+    _arg(tr, "--preset", default="fast", choices=names.SAC_PRESETS,
+         help="hyperparameters (default %(default)s; paper = SPEC 7 exactly)")
+    _arg(tr, "--episodes", type=int, default=None, check=count, help="episodes, >= 1 (default: the preset's)")
+    _arg(tr, "--runs", type=int, default=1, check=count,
+         help="independent runs, >= 1 (default %(default)s); more than one selects the best on the payload course")
+    _arg(tr, "--seed", type=int, default=0, check=seed,
+         help=f"seed of run 0 (run K uses SEED + K), 0 to {checks.SEED_MAX} (default %(default)s)")
+    _arg(tr, "--backend", default="local", choices=names.BACKENDS, help="local processes or Ray tasks (default %(default)s)")
+    _arg(tr, "--velocity-gains", default=None,
+         help="cascade only: the velocity PID's gains, a file or a shipped name (default: the shipped tuned-velocity)")
+    _arg(tr, "--resume", action="store_true", help="continue from the checkpoint(s) in --out")
+    _arg(tr, "--out", default=None, check=checks.output_dir,
+         help="output folder, created if missing (default results/train/CONTROLLER-PRESET)")
+    _arg(tr, "--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_train, validate=validate_train)
 
     rp = sub.add_parser(
         "reproduce", help="run every experiment of the paper; tables, figures and results/report.html",
         description="Fly every controller through every experiment of the paper (SPEC 8) and write per-test CSV, "
                     "summary JSON, the tables beside the paper's, the figures, report.md and a self-contained "
                     "report.html under --out. About 5 minutes on 2 cores with the shipped controllers.")
-    rp.add_argument("--out", default="results", help="output folder (default results)")
-    rp.add_argument("--seed", type=int, default=0, help="seed of the test vehicles (same seed, same numbers)")
-    rp.add_argument("--successes", type=int, default=100, help="successes per controller and experiment (default 100, the paper's)")
-    rp.add_argument("--max-tests", type=int, default=1000, help="cap on tests per controller and experiment (default 1000)")
-    rp.add_argument("--map-tests", type=int, default=1000, help="tests per controller for each success-rate map (default 1000)")
-    rp.add_argument("--controllers", nargs="+", choices=CONTROLLERS, default=None, help="a subset (default: all four)")
-    rp.add_argument("--resume", action="store_true",
-                    help="reuse the experiments an interrupted run finished (same protocol, policies and gains)")
-    rp.add_argument("--retrain", action="store_true", help="re-tune the PIDs and re-train the learned controllers first (hours)")
-    rp.add_argument("--preset", default="fast", choices=sorted(PRESETS), help="--retrain: SAC preset (default fast)")
-    rp.add_argument("--runs", type=int, default=10, help="--retrain: training runs per learned controller (default 10, the paper's)")
-    rp.add_argument("--episodes", type=int, default=None, help="--retrain: override the preset's episode count")
-    rp.add_argument("--tune-iterations", type=int, default=1000, help="--retrain: CMA-ES iterations per PID (default 1000)")
-    rp.add_argument("--backend", default="local", choices=("local", "ray"), help="--retrain: local processes or Ray tasks")
-    rp.add_argument("--quiet", action="store_true", help="no progress bars")
-    rp.set_defaults(func=cmd_reproduce)
+    _arg(rp, "--out", default="results", check=checks.output_dir, help="output folder, created if missing (default %(default)s)")
+    _arg(rp, "--seed", type=int, default=0, check=seed,
+         help=f"seed of the test vehicles, 0 to {checks.SEED_MAX} (default %(default)s; same seed, same numbers)")
+    _arg(rp, "--successes", type=int, default=100, check=count,
+         help="successes per controller and experiment, >= 1 (default %(default)s, the paper's)")
+    _arg(rp, "--max-tests", type=int, default=1000, check=count,
+         help="cap on tests per controller and experiment, >= --successes (default %(default)s)")
+    _arg(rp, "--stress-tests", type=int, default=50, check=checks.integer(0),
+         help="robustness section (SPEC 10): tests per controller, axis and level, 0 leaves it out (default %(default)s)")
+    _arg(rp, "--map-tests", type=int, default=1000, check=count,
+         help="tests per controller for each success-rate map, >= 1 (default %(default)s)")
+    _arg(rp, "--controllers", nargs="+", choices=names.REPORT_CONTROLLERS, default=None, help="a subset (default: all four)")
+    _arg(rp, "--resume", action="store_true",
+         help="reuse the experiments an interrupted run finished (same protocol, policies and gains)")
+    _arg(rp, "--retrain", action="store_true", help="re-tune the PIDs and re-train the learned controllers first (hours)")
+    retrain = RETRAIN_DEFAULTS
+    _arg(rp, "--preset", default=None, choices=names.SAC_PRESETS, help=f"--retrain: SAC preset (default {retrain['preset']})")
+    _arg(rp, "--runs", type=int, default=None, check=count,
+         help=f"--retrain: training runs per learned controller, >= 1 (default {retrain['runs']}, the paper's)")
+    _arg(rp, "--episodes", type=int, default=None, check=count, help="--retrain: episodes per run, >= 1 (default: the preset's)")
+    _arg(rp, "--tune-iterations", type=int, default=None, check=count,
+         help=f"--retrain: CMA-ES iterations per PID, >= 1 (default {retrain['tune_iterations']}, the paper's)")
+    _arg(rp, "--backend", default=None, choices=names.BACKENDS,
+         help=f"--retrain: local processes or Ray tasks (default {retrain['backend']})")
+    _arg(rp, "--quiet", action="store_true", help="no progress bars")
+    rp.set_defaults(func=cmd_reproduce, validate=validate_reproduce)
 
-    rd = sub.add_parser("render", help="animate one flight as a GIF")
-    rd.add_argument("--controller", required=True, choices=controllers.available())
-    rd.add_argument("--task", default="payload", choices=("waypoint", "payload"))
-    rd.add_argument("--seed", type=int, default=0, help="the flight is test 0 of `quadrl evaluate --seed SEED`")
-    rd.add_argument("--disturbances", action=argparse.BooleanOptionalAction, default=None,
-                    help="sensor noise and motor delay (default: the task's experiment setting)")
-    rd.add_argument("--fps", type=float, default=10.0, help="frames per second of flight time (default 10; at most 40)")
-    rd.add_argument("--size", type=int, default=480, help="frame size in pixels (default 480)")
-    rd.add_argument("--out", default="flight.gif", help="GIF to write (default flight.gif)")
+    rd = sub.add_parser("render", help="animate one flight as a GIF",
+                        description="Fly test 0 of `quadrl evaluate --task TASK --seed SEED` and draw it as a looping GIF.")
+    _arg(rd, "--controller", required=True, choices=names.CONTROLLERS, help="controller to fly (required)")
+    _arg(rd, "--task", default="payload", choices=names.TASKS, help="task to fly (default %(default)s)")
+    _arg(rd, "--seed", type=int, default=0, check=seed,
+         help=f"the flight is test 0 of `quadrl evaluate --seed SEED`, 0 to {checks.SEED_MAX} (default %(default)s)")
+    _arg(rd, "--disturbances", action=argparse.BooleanOptionalAction, default=None,
+         help="sensor noise and motor delay (default: the task's experiment setting)")
+    _arg(rd, "--fps", type=float, default=10.0, check=checks.fps,
+         help=f"frames per second of flight time, {checks.FPS_MIN:g} to {names.CONTROL_HZ} (default %(default)g)")
+    _arg(rd, "--size", type=int, default=480, check=checks.integer(64, 2048), help="frame size in pixels, 64 to 2048 (default %(default)s)")
+    _arg(rd, "--out", default="flight.gif", check=checks.output_file, help="GIF to write, its folder created if missing (default %(default)s)")
     rd.set_defaults(func=cmd_render)
+
+    sr = sub.add_parser("stress", help="robustness suite: success against severity of each disturbance (SPEC 10)",
+                        description="Fly the payload course with the paper's disturbances plus one effect at a time, "
+                                    "at every level of its ladder, for every controller; the same tests for all "
+                                    "(paired). Writes stress.csv (success rates with Wilson 95%% intervals), "
+                                    "stress.json (command, commit, ladders, thresholds, wall time) and stress.png.")
+    _arg(sr, "--controllers", nargs="+", choices=names.CONTROLLERS, default=None,
+         help="controllers to compare (default: fully-learned cascade fixed pose-pid, and raptor when installed)")
+    _arg(sr, "--axes", nargs="+", choices=names.STRESS_AXES, default=None, help="axes to stress (default: all nine)")
+    _arg(sr, "--levels", action="append", default=[], metavar="AXIS=v1,v2,...",
+         help="replace an axis' ladder, repeatable, e.g. latency=0,2,4 (default: the built-in ladders; first = the paper's)")
+    _arg(sr, "--tests", type=int, default=200, check=count, help="tests per controller, axis and level, >= 1 (default %(default)s)")
+    _arg(sr, "--vehicles", default="payload-experiment", choices=names.VEHICLE_SETS,
+         help="vehicle set (default %(default)s; agile-payload flies at 100 Hz)")
+    _arg(sr, "--control-hz", type=float, default=None, check=checks.control_hz,
+         help="control rate in Hz, 1 to 1000 (default: the vehicle set's, 40 for the paper's)")
+    _arg(sr, "--seed", type=int, default=0, check=seed, help="seed of the tests (default %(default)s)")
+    _arg(sr, "--out", default="results/stress", check=checks.output_dir, help="output folder (default %(default)s)")
+    _arg(sr, "--backend", default="local", choices=names.BACKENDS, help="local processes or Ray tasks (default %(default)s)")
+    _arg(sr, "--workers", type=int, default=None, check=checks.integer(1, 64),
+         help="local worker processes (default: one per core)")
+    _arg(sr, "--resume", action="store_true", help="reuse the jobs a previous run with the same protocol finished")
+    _arg(sr, "--quiet", action="store_true", help="no progress bar")
+    sr.set_defaults(func=cmd_stress)
+
+    from quadrl import deploy
+
+    ex = sub.add_parser("export", help="write a learned controller's policy as ONNX, dependency-free C or safetensors",
+                        description="Export a learned controller for deployment: ONNX (obs float32 [N, 12] -> action "
+                                    "float32 [N, 4], provenance in its metadata) or a C99 .h/.c pair (no allocation, "
+                                    "only math.h; the cascade with its velocity PID) or a "
+                                    "safetensors policy file (quadrl's own format; converts a legacy .pt). Same input, same bytes.")
+    ex.add_argument("--controller", required=True, choices=deploy.EXPORTABLE,
+                    help=f"learned controller to export, one of {', '.join(deploy.EXPORTABLE)} (required)")
+    ex.add_argument("--policy", default=None, help="policy file (default: the controller's shipped policy)")
+    ex.add_argument("--format", required=True, choices=deploy.FORMATS,
+                    help="onnx (obs [N, 12] -> action [N, 4]), c (a C99 .h/.c pair) or safetensors (required)")
+    ex.add_argument("--out", required=True, help="onnx: the .onnx file; c: NAME.c (NAME.h is written beside it); "
+                                                 "safetensors: NAME.safetensors")
+    ex.set_defaults(func=cmd_export)
     return parser
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """Before the command starts: every option's check, then the command's checks across options
+    (``validate``), then the outputs (which creates the output folders). ``ValueError`` on the
+    first bad value."""
+    outputs = (checks.output_dir, checks.output_file)
+    declared = getattr(args, "checks", ())
+
+    def run(selected) -> None:
+        for dest, option, check in selected:
+            if getattr(args, dest) is not None:
+                setattr(args, dest, check(option, getattr(args, dest)))
+
+    run([c for c in declared if c[2] not in outputs])
+    if getattr(args, "validate", None) is not None:
+        args.validate(args)
+    run([c for c in declared if c[2] in outputs])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -247,10 +442,19 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
+        check_arguments(args)
         return args.func(args)
     except ValueError as err:
         print(f"quadrl {args.command}: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # a file system refusal (disk full, permissions) once the work started
+        where = f" {err.filename!r}" if err.filename else ""
+        print(f"quadrl {args.command}: error: cannot use{where}: {err.strerror or err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        hint = "; run it again with --resume to continue" if hasattr(args, "resume") else ""
+        print(f"\nquadrl {args.command}: interrupted{hint}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

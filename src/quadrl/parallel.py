@@ -10,9 +10,17 @@ from __future__ import annotations
 
 import os
 
-PARALLEL_MIN_BATCH = 256
+PARALLEL_MIN_BATCH = 512
 """Below this many vehicles a step is too short for threads to pay [chosen: measured with
-benchmarks/env_throughput.py, where one thread wins at 128 vehicles and two win at 512]."""
+benchmarks/sim_throughput.py on two cores, where two threads lose at 256 vehicles (0.86x) and
+win at 1024 (1.75x)]."""
+
+THREADING_LAYER = "workqueue"
+"""numba's threading layer [chosen]: the one that survives ``fork``. GNU OpenMP, numba's default
+here, aborts any process forked after a parallel kernel ran ("fork() called from a process
+already using GNU OpenMP"), and the tuning, training and stress pools fork. Its limit, no
+parallel kernels from two Python threads at once, does not meet quadrl's one-thread use.
+``NUMBA_THREADING_LAYER`` set by the user wins."""
 
 _threads: int | None = None
 
@@ -60,6 +68,8 @@ def parallel_chunks(n_vehicles: int) -> int:
         return 1
     import numba  # already imported by the integrator; here for its thread count
 
+    if "NUMBA_THREADING_LAYER" not in os.environ and numba.config.THREADING_LAYER == "default":
+        numba.config.THREADING_LAYER = THREADING_LAYER
     usable = min(threads, numba.config.NUMBA_NUM_THREADS)
     numba.set_num_threads(usable)
     return usable

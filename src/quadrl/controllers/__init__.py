@@ -1,12 +1,14 @@
 """Controllers by name: ``quadrl.controllers.load("pose-pid")`` returns a ready controller.
 
 ``hover`` (open loop, every motor at 5323 RPM), ``pose-pid`` (tuned gains; ``gains="paper-pose"``
-for the paper's), ``velocity-pid`` (holds zero velocity; the cascade's inner loop), and the SAC
-policies ``fully-learned``, ``fixed`` and ``cascade`` (``policy=PATH`` for one of your own).
+for the paper's, or ``gains=PATH`` of a gains file), ``velocity-pid`` (holds zero velocity; the
+cascade's inner loop), and the SAC policies ``fully-learned``, ``fixed`` and ``cascade``
+(``policy=PATH`` for one of your own).
 """
 
 from __future__ import annotations
 
+import inspect
 from typing import Callable
 
 from quadrl.controllers.base import Controller, HoverController, Targets
@@ -22,6 +24,12 @@ def _learned(name: str) -> Callable[..., Controller]:
     return factory
 
 
+def _raptor() -> Controller:
+    from quadrl.controllers.raptor import RaptorController  # the optional extra, only when asked for
+
+    return RaptorController()
+
+
 _FACTORIES: dict[str, Callable[..., Controller]] = {
     "hover": HoverController,
     "pose-pid": PosePID,
@@ -29,6 +37,7 @@ _FACTORIES: dict[str, Callable[..., Controller]] = {
     "fully-learned": _learned("fully-learned"),
     "fixed": _learned("fixed"),
     "cascade": _learned("cascade"),
+    "raptor": _raptor,
 }
 
 
@@ -42,12 +51,29 @@ def register(name: str, factory: Callable[..., Controller]) -> None:
     _FACTORIES[name] = factory
 
 
+def _keywords(factory: Callable[..., Controller]) -> list[str] | None:
+    """The keywords ``factory`` accepts; None when it takes any."""
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # no signature to read: let the factory judge
+        return None
+    if any(p.kind is p.VAR_KEYWORD for p in parameters):
+        return None
+    return [p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+
+
 def load(name: str, **kwargs) -> Controller:
-    """A ready controller by name (see :func:`available`)."""
+    """A ready controller by name (see :func:`available`); ``kwargs`` go to its factory
+    (``gains=`` for the PIDs, ``policy=`` for the learned controllers)."""
     try:
         factory = _FACTORIES[name]
-    except KeyError:
+    except (KeyError, TypeError):  # TypeError: an unhashable name
         raise ValueError(f"controller {name!r} is unknown; choose one of {available()}") from None
+    accepted = _keywords(factory)
+    unknown = sorted(set(kwargs) - set(accepted)) if accepted is not None else []
+    if unknown:
+        raise ValueError(f"controller {name!r} takes no keyword {', '.join(unknown)}; "
+                         f"it accepts {', '.join(accepted) if accepted else 'none'}")
     return factory(**kwargs)
 
 

@@ -32,7 +32,7 @@ def check_observations(obs, n: int | None, controller: str) -> np.ndarray:
     bad = ~np.isfinite(arr)
     if bad.any():
         i, j = (int(k) for k in np.argwhere(bad)[0])
-        raise ValueError(f"{controller}: observation [{i}, {j}] = {arr[i, j]!r} is not finite; controllers need finite observations")
+        raise ValueError(f"{controller}: observation [{i}, {j}] = {float(arr[i, j])} is not finite; controllers need finite observations")
     return arr
 
 

@@ -2,8 +2,11 @@
 
 ``fully-learned`` and ``fixed`` map the observation straight to the four motors; ``cascade``
 maps it to velocity setpoints that the velocity PID turns into motor commands (paper 3.1).
-Policies are the ``policy.pt`` files ``quadrl train`` writes; the shipped ones live in
-``quadrl/data/policies``.
+Policies are the ``policy.safetensors`` files ``quadrl train`` writes (format in
+:mod:`quadrl.rl.policy_file`: tensors and a JSON header, nothing that runs code); the shipped
+ones live in ``quadrl/data/policies``.
+
+A row's action does not depend on the batch it is computed in: see :data:`INFERENCE_BLOCK`.
 """
 
 from __future__ import annotations
@@ -14,35 +17,61 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from quadrl.controllers.base import Targets
+from quadrl.controllers.base import Targets, check_observations
 from quadrl.controllers.gains import PIDGains, gains_from_dict
 from quadrl.controllers.pose_pid import VelocityPID
 from quadrl.controllers.velocity_commands import velocity_setpoints
+from quadrl.rl.policy_file import ACT_DIM, OBS_DIM, SUFFIX, as_policy_path, load_policy
 from quadrl.rl.sac import Actor
 
 LEARNED = ("fully-learned", "fixed", "cascade")
 
+INFERENCE_BLOCK = 128
+"""Rows per forward pass of the actor [chosen]. The matrix kernels oneDNN/MKL pick depend on the
+number of rows (1-7 rows take other kernels than 128), which moved a row's action by up to
+7.5e-7 with the batch size and flipped a payload completion time. Every batch is run as blocks
+of exactly this many rows, the last one padded with zeros, so each row's action is the same bit
+for bit at every batch size (tests/test_batch_determinism.py). 128 is the protocol's batch size:
+there the blocks cost nothing and give the actions of before; a single vehicle pays for a
+128-row pass (measured on the 2-core CPU, fully-learned: 0.27 ms per step at batch 128 before
+and after; 0.1 ms before, 0.3 ms after at batch 1)."""
+
 
 def shipped_policy_path(name: str) -> Path:
-    return Path(str(resources.files("quadrl") / "data" / "policies" / f"{name}.pt"))
+    return Path(str(resources.files("quadrl") / "data" / "policies" / f"{name}{SUFFIX}"))
 
 
-def load_actor(path: str | Path) -> tuple[Actor, dict]:
-    path = Path(path)
-    if not path.exists():
-        raise ValueError(f"policy file {path} does not exist; train one with `quadrl train --controller ...`")
-    saved = torch.load(path, weights_only=False, map_location="cpu")
-    actor = Actor(12, 4, tuple(saved["hidden"]))
-    actor.load_state_dict(saved["actor"])
+def load_actor(path: str | Path, controller: str | None = None) -> tuple[Actor, dict]:
+    """The actor of a policy file and the file's metadata. ``controller``: refuse a policy
+    trained for another one. ``ValueError`` (one line) for a missing, damaged or foreign file."""
+    state, metadata = load_policy(path, controller)
+    actor = Actor(OBS_DIM, ACT_DIM, tuple(metadata["hidden"]))
+    actor.load_state_dict(state)
     actor.eval()
-    return actor, {k: v for k, v in saved.items() if k != "actor"}
+    actor.requires_grad_(False)
+    return actor, metadata
 
 
-def _trained_gains(metadata: dict) -> PIDGains | None:
+def _trained_gains(metadata: dict, path: Path) -> PIDGains | None:
     """The velocity gains a cascade policy was trained with (policy files from before they
     were recorded used the shipped ``tuned-velocity``: None)."""
     saved = metadata.get("velocity_gains")
-    return gains_from_dict(saved, where="the policy file's velocity_gains") if saved else None
+    return gains_from_dict(saved, where=f"policy file {path}: velocity_gains") if saved else None
+
+
+@torch.no_grad()
+def blocked_deterministic(actor: Actor, obs: np.ndarray, block: int = INFERENCE_BLOCK) -> np.ndarray:
+    """``actor.deterministic`` of every row of ``obs`` ``(N, 12)``, computed in blocks of exactly
+    ``block`` rows (the last zero-padded), as float32 ``(N, 4)``: the same bits for a row
+    whatever ``N`` is."""
+    n = obs.shape[0]
+    rows = -(-n // block) * block
+    padded = torch.zeros((rows, obs.shape[1]), dtype=torch.float32)
+    padded[:n] = torch.from_numpy(np.asarray(obs, dtype=np.float32))
+    out = torch.empty((rows, ACT_DIM), dtype=torch.float32)
+    for start in range(0, rows, block):
+        out[start : start + block] = actor.deterministic(padded[start : start + block])
+    return out[:n].numpy()
 
 
 class LearnedController:
@@ -52,16 +81,19 @@ class LearnedController:
         if name not in LEARNED:
             raise ValueError(f"learned controller {name!r} must be one of {LEARNED}")
         self.name = name
-        self.actor, self.metadata = load_actor(policy or shipped_policy_path(name))
-        self.pid = VelocityPID(_trained_gains(self.metadata)) if name == "cascade" else None
+        path = shipped_policy_path(name) if policy is None else as_policy_path(policy)
+        self.actor, self.metadata = load_actor(path, name)
+        self.pid = VelocityPID(_trained_gains(self.metadata, path)) if name == "cascade" else None
+        self.n: int | None = None
 
     def reset(self, n: int, dt: float) -> None:
+        self.n = n
         if self.pid is not None:
             self.pid.reset(n, dt)
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
-        action = self.actor.deterministic(torch.as_tensor(np.asarray(obs), dtype=torch.float32)).numpy()
+        obs = check_observations(obs, self.n, self.name)
+        action = blocked_deterministic(self.actor, obs)
         if self.pid is None:
             return action
         velocity, yaw_rate = velocity_setpoints(action)

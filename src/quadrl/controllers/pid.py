@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from quadrl.controllers.base import Targets
 from quadrl.envs.observation import BODY_RATES, BODY_VEL, E_POS, E_PSI, PHI, THETA
 from quadrl.sim.state import rotate_body_to_world
 
@@ -38,6 +39,30 @@ default of 30 degrees]."""
 def wrap(angle):
     """Wrap angles (rad) to [-pi, pi)."""
     return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def check_batch(name: str, value, shape: tuple[int, ...], controller: str, dtype=np.float64) -> np.ndarray:
+    """``value`` as a finite array of ``shape``, or ``ValueError`` naming the controller, the
+    argument, what came and what is allowed."""
+    try:
+        array = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError):
+        raise ValueError(f"{controller}: {name} must be numbers of shape {shape}, got {type(value).__name__}") from None
+    if array.shape != shape:
+        raise ValueError(f"{controller}: {name} must have shape {shape} (one row per vehicle of reset), got shape {array.shape}")
+    if dtype is not bool and not np.all(np.isfinite(array)):
+        first = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
+        raise ValueError(f"{controller}: {name}{list(first)} = {array[first]!r} is not finite; it must be a finite number")
+    return array
+
+
+def check_targets(targets, n: int, controller: str) -> Targets:
+    """``targets`` as a :class:`Targets` of ``n`` vehicles with finite values, or ``ValueError``."""
+    if not all(hasattr(targets, k) for k in Targets._fields):
+        raise ValueError(f"{controller}: targets must be a Targets(position, yaw, changed), got {type(targets).__name__}")
+    return Targets(check_batch("targets.position", targets.position, (n, 3), controller),
+                   check_batch("targets.yaw", targets.yaw, (n,), controller),
+                   check_batch("targets.changed", targets.changed, (n,), controller, dtype=bool))
 
 
 def allocate(delta: np.ndarray) -> np.ndarray:

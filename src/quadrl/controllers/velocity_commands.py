@@ -21,9 +21,25 @@ VELOCITY_SCALE_M_S = 1.0  # [chosen, SPEC 3]
 YAW_RATE_SCALE_RAD_S = 1.0  # [chosen, SPEC 3]
 
 
+def as_actions(action, shape: tuple[int, ...], *, exact: bool = True) -> np.ndarray:
+    """``action`` as a float array of ``shape`` (``exact=False``: any array of as many numbers),
+    or ``ValueError`` saying what is allowed: a string or a ragged list says so instead of
+    failing inside NumPy."""
+    allowed = f"shape {shape} (v_x, v_y, v_z, yaw rate in [-1, 1])"
+    try:
+        array = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be numbers of {allowed}, got {type(action).__name__}") from None
+    if array.shape != shape and (exact or array.size != int(np.prod(shape))):
+        raise ValueError(f"action must have {allowed}, got shape {array.shape}")
+    return array.reshape(shape)
+
+
 def velocity_setpoints(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Normalized actions ``(N, 4)`` -> (velocity setpoints ``(N, 3)`` m/s, yaw rate ``(N,)`` rad/s)."""
     action = np.asarray(action, dtype=np.float64)
+    if action.ndim != 2 or action.shape[1] != 4:
+        raise ValueError(f"actions must have shape (N, 4) (v_x, v_y, v_z, yaw rate in [-1, 1]), got {action.shape}")
     check_finite("action", action)
     action = np.clip(action, -1.0, 1.0)
     return action[:, :3] * VELOCITY_SCALE_M_S, action[:, 3] * YAW_RATE_SCALE_RAD_S
@@ -53,9 +69,14 @@ class VelocityCommandVectorEnv(gymnasium.vector.VectorWrapper):
     def step(self, actions):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        velocity, yaw_rate = velocity_setpoints(np.asarray(actions).reshape(self.num_envs, 4))
+        velocity, yaw_rate = velocity_setpoints(as_actions(actions, (self.num_envs, 4), exact=False))
         targets = Targets(self.core.target_position.copy(), self.core.target_yaw.copy(), np.zeros(self.num_envs, bool))
-        motors = self.pid.track(self._obs, velocity, yaw_rate, targets)
+        obs = self._obs
+        if self._restart.any():
+            # These vehicles reset at this step and ignore their action: their last observation
+            # (possibly the non-finite one that ended the episode) must not reach the PID.
+            obs = np.where(self._restart[:, None], 0.0, obs)
+        motors = self.pid.track(obs, velocity, yaw_rate, targets)
         obs, reward, terminated, truncated, info = self.env.step(motors)
         if self._restart.any():
             # NEXT_STEP autoreset: this step reset them, so their PID starts afresh from the
@@ -84,9 +105,7 @@ class VelocityCommandEnv(gymnasium.Wrapper):
     def step(self, action):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (4,):
-            raise ValueError(f"action must have shape (4,) (v_x, v_y, v_z, yaw rate in [-1, 1]), got {action.shape}")
+        action = as_actions(action, (4,))
         velocity, yaw_rate = velocity_setpoints(action[None])
         targets = Targets(self.core.target_position.copy(), self.core.target_yaw.copy(), np.zeros(1, bool))
         motors = self.pid.track(self._obs[None], velocity, yaw_rate, targets)[0]

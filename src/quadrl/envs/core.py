@@ -99,6 +99,9 @@ class Task(Protocol):
         """The heaviest each vehicle will be in its episode (kg): what it must be able to hover."""
 
 
+OBS_FLOAT_MAX = float(np.finfo(np.float32).max)
+"""Observations are float32: a true observation beyond its range ends the flight as ``non_finite``."""
+
 CONTROL_HZ_RANGE = (1.0, 1000.0)
 """Control rates an environment accepts (Hz) [chosen]."""
 
@@ -264,7 +267,8 @@ class QuadrotorCore:
 
         # A state the model cannot integrate any more ends the flight as a failure; without this
         # check NaN compares false against every bound and such a flight would "succeed".
-        self.non_finite = ~np.isfinite(self.sim.state).all(axis=1) | ~np.isfinite(m.obs).all(axis=1)
+        # The float32 observation's range counts: a state too large for it is as lost as NaN.
+        self.non_finite = ~np.isfinite(self.sim.state).all(axis=1) | ~(np.abs(m.obs) < OBS_FLOAT_MAX).all(axis=1)
         out_of_bounds = (m.max_abs_position > BOX_HALF_WIDTH_M) & ~self.non_finite
         tilted = (m.tilt_cos < 0.0) & ~self.non_finite
         crashed = out_of_bounds | tilted | self.non_finite

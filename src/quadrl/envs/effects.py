@@ -125,6 +125,10 @@ class Effect:
     summary: ClassVar[str]
     neutral: ClassVar[Any]
     """The setting that leaves the model as the paper has it (for vehicles without the effect)."""
+    settings_doc: ClassVar[str] = ""
+    """How to write it in ``disturbances=``, where it takes more than one number."""
+    paper_value: ClassVar[Any] = None
+    """The paper's own setting where it has one outside ``disturbances=True``."""
 
     def __init__(self, core, settings: dict[str, np.ndarray]):
         self.n = core.n
@@ -295,6 +299,7 @@ class MotorFaultEffect(Effect):
 
     key, stage, unit, neutral = "motor_fault", "physics", "efficiency of the faulty motor, in (0, 1]", 1.0
     summary = "one motor's thrust and yaw torque scaled by an efficiency from an onset time"
+    settings_doc = "`0.7`, or `{efficiency, motor (1-4; default drawn per episode), onset (s, default 0)}`"
     FIELDS = ("efficiency", "motor", "onset")
 
     @classmethod
@@ -338,6 +343,8 @@ class WindEffect(Effect):
 
     key, stage, unit, neutral = "wind", "physics", "fraction of the vehicle's weight", 0.0
     summary = "force on the centre of mass: mean + steady horizontal + Ornstein-Uhlenbeck gusts"
+    settings_doc = ("`0.1` (steady, horizontal, direction drawn per episode), or `{mean: [x, y, z], strength, gust, "
+                    "tau (s, default 1)}`")
     FIELDS = ("mean", "strength", "gust", "tau")
     DEFAULT_TAU_S = 1.0  # [SPEC 10]
 
@@ -424,7 +431,8 @@ class PayloadEffect(Effect):
     0.3); the hub still grows by 0.1 m."""
 
     key, stage, unit, neutral = "payload", "vehicle", "fraction of the empty mass", 0.3
-    summary = "payload mass picked up on the course, as a fraction of the empty mass"
+    summary = "payload mass picked up on the course, as a fraction of the empty mass (payload course only)"
+    paper_value = 0.3  # the course's own pick-up [paper 4.2], on whether or not disturbances are
 
     @classmethod
     def parse(cls, value, n):
@@ -520,5 +528,12 @@ def describe(spec: dict[str, dict[str, np.ndarray]]) -> dict[str, Any]:
 
 
 def effect_table() -> list[dict[str, str]]:
-    """Every effect with its stage, unit, neutral value and summary (for the README and --help)."""
-    return [{"effect": k, "stage": c.stage, "unit": c.unit, "off": str(c.neutral), "what": c.summary} for k, c in EFFECTS.items()]
+    """Every effect with its stage, unit, value when off, the paper's value (``disturbances=True``)
+    and how to write it (the README's table is checked against this)."""
+    rows = []
+    for k, c in EFFECTS.items():
+        paper = PAPER_DISTURBANCES.get(k, c.paper_value)
+        rows.append({"effect": f"`{k}`", "acts on": c.stage, "unit": c.unit, "off": f"{c.neutral:g}",
+                     "paper": "-" if paper is None else f"{paper:g}", "what": c.summary,
+                     "settings": c.settings_doc or "one number"})
+    return rows

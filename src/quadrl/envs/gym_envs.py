@@ -96,7 +96,8 @@ class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
     """``num_envs`` vehicles flying a task in one batched simulator call per step.
 
     Autoreset is NEXT_STEP: the step after an episode ends resets that vehicle (its action is
-    ignored; reward 0, not terminated, not truncated). ``reset(seed=s)`` seeds vehicle ``i`` with
+    ignored; reward 0, not terminated, not truncated); with ``AutoresetMode.DISABLED`` an ended
+    vehicle coasts on until ``reset``. ``reset(seed=s)`` seeds vehicle ``i`` with
     ``s + i`` (as Gymnasium's ``SyncVectorEnv``), so vehicle ``i`` flies exactly what the single
     environment flies after ``reset(seed=s + i)``. ``info`` holds one array per key, all
     vehicles, with ``failure`` as :class:`~quadrl.envs.core.Failure` codes.
@@ -104,16 +105,19 @@ class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
-    def __init__(self, task, config: CoreConfig, num_envs: int):
-        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+    def __init__(self, task, config: CoreConfig, num_envs: int, autoreset_mode: AutoresetMode = AutoresetMode.NEXT_STEP):
+        if isinstance(num_envs, (bool, np.bool_)) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r} must be an integer >= 1")
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED):
+            raise ValueError(f"autoreset_mode = {autoreset_mode!r} must be AutoresetMode.NEXT_STEP or AutoresetMode.DISABLED")
+        self.autoreset = autoreset_mode is AutoresetMode.NEXT_STEP
         self.num_envs = int(num_envs)
         self.core = QuadrotorCore(task, self.num_envs, config)
         self.single_observation_space = OBSERVATION_SPACE
         self.single_action_space = ACTION_SPACE
         self.observation_space = batch_space(OBSERVATION_SPACE, self.num_envs)
         self.action_space = batch_space(ACTION_SPACE, self.num_envs)
-        self.metadata = {**self.metadata, "render_fps": config.control_hz}
+        self.metadata = {**self.metadata, "render_fps": config.control_hz, "autoreset_mode": autoreset_mode}
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
@@ -137,12 +141,13 @@ class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
         resetting = np.flatnonzero(self._needs_reset)
         actions[resetting] = 0.0  # ignored: those vehicles start a new episode
         reward, terminated, truncated = self.core.step(actions)
-        if resetting.size:
+        if resetting.size and self.autoreset:
             self.core.reset(resetting)
             reward[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
-        self._needs_reset = terminated | truncated
+        if self.autoreset:
+            self._needs_reset = terminated | truncated
         return self.core.observe(), reward, terminated, truncated, self._info(terminated, truncated)
 
     def _info(self, terminated, truncated) -> dict[str, np.ndarray]:
@@ -283,7 +288,11 @@ ENV_CLASSES = {
 
 
 def make_vector_env(task: str, n: int, *, mode: str = "experiment", vehicles: str | None = None, disturbances=None,
-                    control_hz: float | None = None):
-    """A vector environment of ``n`` vehicles for a task of the registry."""
+                    control_hz: float | None = None, autoreset: bool = True):
+    """A vector environment of ``n`` vehicles for a task of the registry. ``autoreset=False``
+    (Gymnasium's ``AutoresetMode.DISABLED``): a vehicle whose episode ended coasts on, unreset,
+    until the caller resets it; the experiment protocol flies each vehicle once and so saves the
+    resets."""
     spec = TASKS[task]
-    return QuadrotorVectorEnv(*spec.setup(mode, vehicles, disturbances, control_hz), n)
+    mode_ = AutoresetMode.NEXT_STEP if autoreset else AutoresetMode.DISABLED
+    return QuadrotorVectorEnv(*spec.setup(mode, vehicles, disturbances, control_hz), n, mode_)

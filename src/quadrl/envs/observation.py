@@ -33,13 +33,13 @@ OBS_SIZE = 12
 OBS_NAMES = ("e_x", "e_y", "e_z", "e_psi", "phi", "theta", "u", "v", "w", "p", "q", "r")
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def wrap_angle(a):
     """Wrap an angle (rad) to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_abs, tilt_cos, max_abs_pos):
     for i in range(state.shape[0]):
         px, py, pz = state[i, 0], state[i, 1], state[i, 2]

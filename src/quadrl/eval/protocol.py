@@ -74,6 +74,11 @@ class EvaluationConfig:
         return bool(parse_disturbances(self.disturbance_spec, 1))
 
     @property
+    def rate_hz(self) -> float:
+        """The control rate this experiment flies at (Hz)."""
+        return TASK_REGISTRY[self.task].setup("experiment", self.vehicles, self.disturbance_spec, self.control_hz)[1].control_hz
+
+    @property
     def vehicle_set(self) -> str:
         return self.vehicles or TASK_REGISTRY[self.task].mode("experiment").vehicles
 
@@ -92,9 +97,9 @@ def test_seed(seed: int, k: int) -> int:
     return int(np.random.SeedSequence([seed, k]).generate_state(1, np.uint64)[0] >> 1)
 
 
-def make_vector_env(config: EvaluationConfig, n: int):
+def make_vector_env(config: EvaluationConfig, n: int, autoreset: bool = True):
     return _make_task_env(config.task, n, vehicles=config.vehicles, disturbances=config.disturbance_spec,
-                          control_hz=config.control_hz)
+                          control_hz=config.control_hz, autoreset=autoreset)
 
 
 def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int, n: int,
@@ -110,17 +115,30 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     disturbance severities)."""
     numbers = list(range(first_test, first_test + n)) if tests is None else [int(t) for t in tests]
     n = len(numbers)
-    env = make_vector_env(config, n)
+    # Each vehicle flies once: a finished one coasts unreset (its result is already taken), so
+    # the batch pays no resets, and the batch's other flights are the same (vehicles and
+    # controllers act row by row).
+    env = make_vector_env(config, n, autoreset=False)
     core = env.core
     seeds = [test_seed(config.seed, t) for t in numbers]
     obs, info = env.reset(seed=seeds, options=options)
     controller.reset(n, core.dt)
     vehicles = [core.vehicles.as_dict(i) for i in range(n)]
     previous_target = np.full((n, 3), np.nan)
-    positions = [core.sim.state[:, st.POS].copy()]
-    eulers = [st.quaternion_to_euler(core.sim.state[:, st.QUAT])]
-    speeds = [np.linalg.norm(core.sim.state[:, st.VEL], axis=1)]
-    errors = [core.measurement.obs[:, E_POS].copy()]
+    # What each step must keep: the waypoint metrics need speeds and errors, trajectories all
+    # four; the payload course's outcome needs none.
+    keep_metrics = config.task == "waypoint" or config.record_trajectories
+    positions, eulers, speeds, errors = [], [], [], []
+
+    def record(state) -> None:
+        if keep_metrics:
+            speeds.append(np.linalg.norm(state[:, st.VEL], axis=1))
+            errors.append(core.measurement.obs[:, E_POS].copy())
+        if config.record_trajectories:
+            positions.append(state[:, st.POS].copy())
+            eulers.append(st.quaternion_to_euler(state[:, st.QUAT]))
+
+    record(core.sim.state)
     active = np.ones(n, dtype=bool)
     if on_step is not None:
         on_step(core, np.zeros(n, dtype=bool))
@@ -132,13 +150,13 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         target = info["target"]
         changed = np.any(target != previous_target, axis=1)
         previous_target = target
-        action = controller.act(obs, Targets(target, core.target_yaw.copy(), changed))
+        # Finished vehicles coast at hover commands and show the controller a neutral (zero)
+        # observation, so their states, and the controller's memory of them, stay finite.
+        obs = np.where(active[:, None], obs, np.float32(0.0))
+        action = np.asarray(controller.act(obs, Targets(target, core.target_yaw.copy(), changed)), dtype=np.float64)
+        action[~active] = 0.0
         obs, _, terminated, truncated, info = env.step(action)
-        state = core.sim.state
-        positions.append(state[:, st.POS].copy())
-        eulers.append(st.quaternion_to_euler(state[:, st.QUAT]))
-        speeds.append(np.linalg.norm(state[:, st.VEL], axis=1))
-        errors.append(core.measurement.obs[:, E_POS].copy())
+        record(core.sim.state)
         done = active & (terminated | truncated)
         if on_step is not None:
             on_step(core, done)
@@ -149,7 +167,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
             outcome["waypoints_reached"][done] = info["waypoints_reached"][done]
             outcome["completion_time"][done] = info["completion_time"][done]
         active &= ~done
-    positions, eulers, speeds, errors = (np.stack(a) for a in (positions, eulers, speeds, errors))
+    positions, eulers, speeds, errors = (np.stack(a) if a else None for a in (positions, eulers, speeds, errors))
     rows, trajectories = [], []
     dt = core.dt
     for i in range(n):
@@ -232,15 +250,16 @@ def summarize(controller: str, config: EvaluationConfig, rows: list[dict]) -> di
         "completion_time_mean": completion_mean,
         "completion_time_std": completion_std,
         "completion_time_ci95": completion_ci,
-        "config": _config_record(config),
+        "config": config_record(config),
     }
-    if isinstance(config.disturbances, dict) or config.control_hz is not None:
+    hz = config.rate_hz
+    if isinstance(config.disturbances, dict) or config.control_hz is not None or hz != TASK_REGISTRY[config.task].mode("experiment").control_hz:
         out["effects"] = describe(parse_disturbances(config.disturbance_spec, 1))
-        out["control_hz"] = make_vector_env(config, 1).core.config.control_hz
+        out["control_hz"] = hz
     return out
 
 
-def _config_record(config: EvaluationConfig) -> dict:
+def config_record(config: EvaluationConfig) -> dict:
     """The config as written to summary.json; fields beyond the paper's appear only when set, so
     the paper's experiments write the same file as before they existed."""
     record = asdict(config)

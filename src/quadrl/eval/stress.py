@@ -21,7 +21,7 @@ import json
 import math
 import os
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -56,17 +56,17 @@ AXES: dict[str, Axis] = {
     for a in (
         Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5), "fraction of the empty mass",
              "payload picked up (paper 0.3)", lambda v: {"payload": v}),
-        Axis("noise", (0.05, 0.1, 0.2, 0.3, 0.4, 0.6), "std of every observation component",
+        Axis("noise", (0.05, 0.075, 0.1, 0.15, 0.2, 0.3), "std of every observation component",
              "sensor noise (paper 0.05)", lambda v: {"noise": v}),
-        Axis("motor_delay", (0.5, 0.7, 0.8, 0.9, 0.95, 0.98), "filter memory at 40 Hz",
+        Axis("motor_delay", (0.5, 0.7, 0.8, 0.85, 0.9, 0.95), "filter memory at 40 Hz",
              "motor delay (paper 0.5)", lambda v: {"motor_delay": v}),
-        Axis("latency", (0, 1, 2, 3, 4, 6), "control steps", "action latency (paper 0)",
+        Axis("latency", (0, 1, 2, 3, 4), "control steps", "action latency (paper 0)",
              lambda v: {"latency": v}, integer=True),
-        Axis("wind", (0.0, 0.05, 0.1, 0.2, 0.3, 0.4), "fraction of the weight",
+        Axis("wind", (0.0, 0.025, 0.05, 0.075, 0.1, 0.15), "fraction of the weight",
              "steady horizontal wind, direction drawn per test", lambda v: {"wind": {"strength": v}}),
-        Axis("gust", (0.0, 0.05, 0.1, 0.2, 0.3, 0.5), "std, fraction of the weight",
+        Axis("gust", (0.0, 0.05, 0.1, 0.15, 0.2, 0.3), "std, fraction of the weight",
              "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),
-        Axis("motor_fault", (1.0, 0.9, 0.8, 0.7, 0.6, 0.5), "efficiency of one motor",
+        Axis("motor_fault", (1.0, 0.8, 0.6, 0.5, 0.4, 0.3), "efficiency of one motor",
              "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}),
         Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6500.0, 6000.0), "RPM",
              "motor speed cap (paper model 10646)", lambda v: {"rpm_max": v}),
@@ -74,12 +74,15 @@ AXES: dict[str, Axis] = {
              "inertia scaled toward agile vehicles (paper 1)", lambda v: {"inertia_scale": v}),
     )
 }
-"""Every stress axis by name, in the order of the figure's panels."""
+"""Every stress axis by name, in the order of the figure's panels. The ladders [chosen] start at
+the paper's condition and were set from a 40-test run of every shipped controller so that each
+goes on past the level where the best of them falls below 50%, with its steps where they part."""
 
 DEFAULT_TESTS = 200
-CHUNK_TESTS = 50
-"""Tests of one axis flown together (times the number of levels) [chosen: keeps a batch near 300
-vehicles, where the simulator is fastest per vehicle, and lets the progress bar move]."""
+CHUNK_TESTS = 200
+"""Tests of one axis flown together, times the number of levels [chosen: a step's fixed Python
+cost is shared by up to 1200 vehicles; measured 118 against 84 flights/s for the fully-learned
+policy at 1200 against 300 vehicles a batch, 266 against 167 for the pose PID]."""
 
 
 def default_controllers() -> tuple[str, ...]:
@@ -226,6 +229,8 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> dict:
         def on_step(core, ended):
             if not feasible:
                 feasible.append(core.feasible().copy())
+            elif progress is not None and ended.any():
+                progress(int(ended.sum()))
 
         rows, _ = fly_batch(controller, config, 0, len(numbers), on_step, tests=numbers,
                             options=_level_options(axis, levels[per_level]))
@@ -237,8 +242,6 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> dict:
                 c["infeasible_successes"] += bool(row["success"])
             else:
                 c["successes"] += bool(row["success"])
-        if progress is not None:
-            progress(len(numbers))
     return {"job": asdict(job), "key": job.key, "wall_time_s": time.perf_counter() - started,
             "counts": [counts[i] for i in range(len(levels))]}
 
@@ -253,7 +256,7 @@ def load_job(path: Path, job: Job) -> dict | None:
         record = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(record, dict) or record.get("key") != job.key or record.get("job") != asdict(job):
+    if not isinstance(record, dict) or record.get("key") != job.key or record.get("job") != json.loads(json.dumps(asdict(job))):
         return None
     counts = record.get("counts")
     if not isinstance(counts, list) or len(counts) != len(job.levels):
@@ -293,8 +296,13 @@ def thresholds(rows: list[dict]) -> dict:
     return out
 
 
-def _init_worker() -> None:
+_progress_queue = None
+
+
+def _init_worker(queue=None) -> None:
     # One core each: the workers together use the machine's cores, never more.
+    global _progress_queue
+    _progress_queue = queue
     os.environ["OMP_NUM_THREADS"] = "1"
     from quadrl.parallel import set_sim_threads
 
@@ -305,17 +313,13 @@ def _init_worker() -> None:
         torch.set_num_threads(1)
     except ImportError:
         pass
-    try:
-        from quadrl.procs import die_with_parent
-    except ImportError:
-        return
-    die_with_parent()
 
 
 def _run_job_file(job: Job, path: str) -> dict:
     from quadrl.io import write_json
 
-    record = run_job(job)
+    queue = _progress_queue
+    record = run_job(job, None if queue is None else queue.put)
     write_json(path, record)
     return record
 
@@ -352,15 +356,28 @@ def run_jobs(jobs: list[Job], out: Path, *, backend: str = "local", workers: int
                     write_json(job_path(out, jobs[i]), record)
                     records[i] = record
             else:
-                with ProcessPoolExecutor(n_workers, initializer=_init_worker) as pool:
+                import multiprocessing
+                import queue as queue_module
+
+                from quadrl.io import process_pool
+
+                progress_queue = multiprocessing.get_context().Queue()
+                with process_pool(n_workers, _init_worker, (progress_queue,)) as pool:
                     futures = {pool.submit(_run_job_file, jobs[i], str(job_path(out, jobs[i]))): i for i in todo}
                     pending = set(futures)
                     while pending:
-                        done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                        done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                        moved = 0
+                        while True:
+                            try:
+                                moved += progress_queue.get_nowait()
+                            except queue_module.Empty:
+                                break
+                        bar.update(moved)
                         for f in done:
-                            i = futures[f]
-                            records[i] = f.result()
-                            bar.update(jobs[i].flights)
+                            records[futures[f]] = f.result()
+                # Each flight was counted once through the queue; what is still in it arrives late.
+                bar.update(total - bar.n)
         else:
             raise ValueError(f"backend = {backend!r} must be 'local' or 'ray'")
     return [records[i] for i in range(len(jobs))]

@@ -10,15 +10,17 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import io
 import json
-from dataclasses import asdict, dataclass, field
+import zipfile
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from quadrl import controllers
-from quadrl.eval.protocol import EvaluationConfig, EvaluationResult, evaluate
+from quadrl.eval.protocol import EvaluationConfig, EvaluationResult, config_record, evaluate
 from quadrl.io import write_csv, write_json, write_npz
 
 CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
@@ -70,9 +72,11 @@ class ReproduceConfig:
     """Learned controller name -> policy file; absent names use the shipped policy."""
     pose_gains: str | None = None
     """Pose PID gains file or shipped name (``paper-pose``); None: the shipped tuned gains."""
+    stress_tests: int = 50
+    """Robustness section (SPEC 10): tests per controller, axis and level; 0 leaves it out."""
 
     def __post_init__(self):
-        for name, lo in (("successes", 1), ("max_tests", 1), ("map_tests", 1), ("batch_size", 1)):
+        for name, lo in (("successes", 1), ("max_tests", 1), ("map_tests", 1), ("batch_size", 1), ("stress_tests", 0)):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < lo:
                 raise ValueError(f"{name} = {value!r} must be an integer >= {lo}")
@@ -156,12 +160,15 @@ TRAJECTORY_KEYS = ("position", "euler", "error")
 
 
 def _load(folder: Path, controller: str, evaluation: EvaluationConfig, expected_fingerprint: str) -> EvaluationResult | None:
-    """A finished job's result, if ``folder`` holds one made with the same protocol and files."""
+    """A finished job's result, if ``folder`` holds one made with the same protocol and files
+    and none of them is damaged (:func:`damaged_job`)."""
+    if not (folder / "summary.json").exists() or damaged_job(folder) is not None:
+        return None
     try:
         summary = json.loads((folder / "summary.json").read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         return None
-    if summary.get("config") != json.loads(json.dumps(asdict(evaluation))) or summary.get("fingerprint") != expected_fingerprint:
+    if summary.get("config") != json.loads(json.dumps(config_record(evaluation))) or summary.get("fingerprint") != expected_fingerprint:
         return None
     with open(folder / "tests.csv", newline="") as f:
         rows = [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
@@ -172,6 +179,62 @@ def _load(folder: Path, controller: str, evaluation: EvaluationConfig, expected_
                              **{key: data[f"{key}_{k}"].astype(np.float64) for key in TRAJECTORY_KEYS}}
                             for k, (test, ok) in enumerate(zip(data["test"], data["success"]))]
     return EvaluationResult(controller, evaluation, rows, summary, trajectories)
+
+
+def damaged_job(folder: Path) -> str | None:
+    """Why the finished job in ``folder`` (its ``summary.json`` present) must not be reused: a
+    summary that is not JSON, a ``tests.csv`` missing, cut mid-row or holding other tests than
+    the summary counts, a ``trajectories.npz`` that is missing, truncated or not one flight per
+    test. None when every file is whole and agrees with the summary."""
+    try:
+        summary = json.loads((folder / "summary.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return "summary.json is not readable JSON"
+    if not isinstance(summary, dict) or not isinstance(summary.get("tests"), int) or not isinstance(summary.get("successes"), int):
+        return "summary.json lacks the test and success counts"
+    try:
+        raw = (folder / "tests.csv").read_bytes()
+    except OSError:
+        return "tests.csv is missing"
+    if raw and not raw.endswith(b"\n"):
+        return "tests.csv ends mid-row (cut off)"
+    try:
+        rows = list(csv.reader(io.StringIO(raw.decode("utf-8"))))
+    except (UnicodeDecodeError, csv.Error):
+        return "tests.csv is not readable CSV"
+    header, rows = (rows[0], rows[1:]) if rows else ([], [])
+    if any(len(row) != len(header) for row in rows):
+        return "tests.csv has rows with a wrong number of fields"
+    if len(rows) != summary["tests"]:
+        return f"tests.csv has {len(rows)} tests, its summary.json says {summary['tests']}"
+    column = {name: k for k, name in enumerate(header)}
+    if not {"test", "success", "failure"} <= set(column):
+        return "tests.csv lacks the test, success or failure column"
+    if [row[column["test"]] for row in rows] != [str(k) for k in range(len(rows))]:
+        return "tests.csv does not hold tests 0, 1, 2, ... in order"
+    success = [row[column["success"]] == "True" for row in rows]
+    if sum(success) != summary["successes"]:
+        return f"tests.csv has {sum(success)} successes, its summary.json says {summary['successes']}"
+    failures = summary.get("failures") or {}
+    for label, count in failures.items():
+        if sum(row[column["failure"]] == label for row in rows) != count:
+            return f"tests.csv's {label!r} failures do not match its summary.json"
+    recorded = (summary.get("config") or {}).get("record_trajectories")
+    if recorded or (folder / "trajectories.npz").exists():
+        try:
+            with np.load(folder / "trajectories.npz") as data:
+                arrays = {name: data[name] for name in data.files}  # reads every member: a cut or corrupt one raises
+        except FileNotFoundError:
+            return "trajectories.npz is missing"
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+            return "trajectories.npz is truncated or damaged"
+        tests = arrays.get("test")
+        flights = arrays.get("success")
+        if tests is None or flights is None or tests.tolist() != list(range(len(rows))) or flights.astype(bool).tolist() != success:
+            return "trajectories.npz does not hold one flight per test of tests.csv"
+        if any(f"{key}_{k}" not in arrays for k in range(len(rows)) for key in TRAJECTORY_KEYS):
+            return "trajectories.npz lacks some flights' arrays"
+    return None
 
 
 def run_experiments(config: ReproduceConfig, out, *, progress: bool = True, resume: bool = False) -> Results:

@@ -20,10 +20,12 @@ import csv
 import io
 import json
 import platform
+import sys
 import time
 from collections import defaultdict
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+
 
 from quadrl import __version__
 from quadrl.controllers.learned import LEARNED, shipped_policy_path
@@ -40,6 +42,7 @@ from quadrl.report.experiments import (
     LABELS,
     ReproduceConfig,
     Results,
+    damaged_job,
     run_experiments,
 )
 
@@ -170,6 +173,20 @@ def build_report(config: ReproduceConfig, results: Results, made: dict, meta: di
     return document.Report("quadrl: the paper's experiments, reproduced", preamble, sections)
 
 
+def discard_damaged_jobs(out: str | Path) -> list[Path]:
+    """Before a resume: every finished job under ``out/experiments`` whose files are damaged or
+    disagree with its summary loses its ``summary.json`` (the mark of a finished job), so it is
+    flown again rather than drawn from; one line on stderr says so. Returns those folders."""
+    discarded = []
+    for marker in sorted(Path(out).glob("experiments/*/*/summary.json")):
+        why = damaged_job(marker.parent)
+        if why is not None:
+            print(f"reproduce --resume: {marker.parent.relative_to(out)}: {why}; running that experiment again", file=sys.stderr, flush=True)
+            marker.unlink()
+            discarded.append(marker.parent)
+    return discarded
+
+
 def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "results", *, progress: bool = True,
               command: str = "quadrl reproduce", curves: dict[str, list[list[dict]]] | None = None,
               resume: bool = False) -> dict:
@@ -179,6 +196,8 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
     same policy and gains files)."""
     out = Path(out)
     started = time.perf_counter()
+    if resume:
+        discard_damaged_jobs(out)
     results = run_experiments(config, out, progress=progress, resume=resume)
     table_rows = {
         "waypoint": tables.waypoint_rows(results), "payload": tables.payload_rows(results),
@@ -191,6 +210,13 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
     if curves is None:
         curves = {n: read_training_runs(shipped_training_files(n)) for n in LEARNED if n in config.controllers and n not in config.policies}
     made = make_figures(results, curves, out / "figures")
+    robust = None
+    if config.stress_tests:
+        from quadrl.report import robustness
+
+        robust = robustness.run_robustness(config, out, progress=progress, resume=resume, stress_tests=config.stress_tests)
+        table_rows.update(robust["tables"])
+        robustness.write_summary(out, robust)
     meta = {
         "command": command, "config": asdict(config), "commit": git_commit(), "quadrl": __version__,
         "machine": f"{platform.machine()}, {_cpu_count()} cores", "wall_time_s": time.perf_counter() - started,
@@ -198,6 +224,12 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         "summaries": {f"{c}/{e}": r.summary for (c, e), r in results.experiments.items()},
     }
     report = build_report(config, results, made, meta)
+    if robust is not None:
+        from quadrl.report import robustness
+
+        at = next(i for i, sec in enumerate(report.sections) if sec.title == "Training")
+        report.sections[at:at] = robustness.sections(robust)
+        meta["figures"].append("stress.png")
     atomic_write_text(out / "report.md", document.markdown(report))
     atomic_write_text(out / "report.html", document.html_page(report, out / "figures"))
     meta["wall_time_s"] = time.perf_counter() - started

@@ -1,5 +1,6 @@
-"""Ship a trained run as a named controller: copy its ``policy.pt`` into
-``quadrl/data/policies/NAME.pt`` and write ``NAME.json`` beside it with the run's provenance
+"""Ship a trained run as a named controller: copy its ``policy.safetensors`` into
+``quadrl/data/policies/NAME.safetensors`` (checked with :func:`quadrl.rl.policy_file.load_policy`
+first) and write ``NAME.json`` beside it with the run's provenance
 (preset and its values, seed, episodes, steps, wall time, commit, command) and, when given, the
 selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training curve and
 ``NAME.runs.csv`` those of every run it was selected from.
@@ -16,20 +17,19 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-import torch
-
 from quadrl.controllers.learned import shipped_policy_path
 from quadrl.io import git_commit, write_csv, write_json
-from quadrl.rl.train import load_checkpoint
+from quadrl.rl.policy_file import load_policy
+from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
 
 
 def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None) -> Path:
     run_dir = Path(run_dir)
-    policy = run_dir / "policy.pt"
+    policy = run_dir / POLICY
     if not policy.exists():
         raise ValueError(f"{policy} does not exist: the run has not finished")
-    saved = torch.load(policy, weights_only=False)
-    state, config = load_checkpoint(run_dir / "checkpoint.pt")
+    _, saved = load_policy(policy, name)
+    state, config = load_checkpoint(run_dir / CHECKPOINT)
     target = shipped_policy_path(name)
     target.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(policy, target)

@@ -6,12 +6,11 @@ selection set of vehicles, reported on a separate set [paper 5, SPEC 7].
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
-from quadrl.io import write_json
-from quadrl.rl.train import TrainConfig, train
+from quadrl.io import process_pool, write_json
+from quadrl.rl.train import CHECKPOINT, POLICY, TrainConfig, train
 
 BACKENDS = ("local", "ray")
 SELECTION_SEED = 7_000
@@ -25,8 +24,8 @@ def _train_one(args) -> str:
     import torch
 
     torch.set_num_threads(1)  # one core per run; runs are the unit of parallelism
-    train(config, out, resume=resume and (Path(out) / "checkpoint.pt").exists(), progress=False)
-    return str(Path(out) / "policy.pt")
+    train(config, out, resume=resume and (Path(out) / CHECKPOINT).exists(), progress=False)
+    return str(Path(out) / POLICY)
 
 
 def run_all(config: TrainConfig, runs: int, out: str | Path, *, backend: str = "local", resume: bool = False,
@@ -49,7 +48,7 @@ def run_all(config: TrainConfig, runs: int, out: str | Path, *, backend: str = "
     n = workers or min(runs, os.cpu_count() or 1)
     if n == 1:
         return [_train_one(job) for job in jobs]
-    with ProcessPoolExecutor(n) as pool:
+    with process_pool(n) as pool:  # its workers end with this process, however it ends
         return list(pool.map(_train_one, jobs))
 
 

@@ -5,14 +5,20 @@ A checkpoint holds everything the run depends on (networks, optimizers, temperat
 buffer, the environment with its per-vehicle generators, torch's and NumPy's random states,
 counters and the metrics so far), so a run killed at any point and resumed from its last
 checkpoint continues as if it had never stopped (tested).
+
+Nothing in a checkpoint or a policy file is code. A checkpoint is a ``torch.save`` of tensors
+and plain containers only, read back with ``torch.load(weights_only=True)``, behind a header
+with its SHA-256 (:func:`quadrl.io.read_checked`): a truncated or damaged file is refused with
+one line before anything parses it. The environment goes in as a plain tree of its attributes
+(:mod:`quadrl.rl.state_tree`) that is written back into a freshly built environment. The final
+actor is ``policy.safetensors`` (:mod:`quadrl.rl.policy_file`).
 """
 
 from __future__ import annotations
 
 import io
-import pickle
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -20,12 +26,19 @@ import torch
 from tqdm.auto import tqdm
 
 from quadrl.envs.gym_envs import WaypointVectorEnv
-from quadrl.io import atomic_write_bytes, write_csv
+from quadrl.io import ViewReader, atomic_write_checked, read_checked, write_csv
+from quadrl.rl import state_tree
+from quadrl.rl.policy_file import save_policy
 from quadrl.rl.sac import SAC, ReplayBuffer, SACConfig
 
 CONTROLLERS = ("fully-learned", "fixed", "cascade")
 TEST_VEHICLES = 16
 """Deterministic test flights per test point [chosen]: waypoint experiment (40 Hz, 12.5 s)."""
+CHECKPOINT = "checkpoint.ckpt"
+"""A run's checkpoint in its folder (a checksummed ``torch.save`` of plain data)."""
+POLICY = "policy.safetensors"
+"""A finished run's actor in its folder."""
+CHECKPOINT_KIND = "training-checkpoint"
 
 
 @dataclass(frozen=True)
@@ -136,14 +149,15 @@ def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES,
 
 def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True,
           stop_after_episodes: int | None = None) -> TrainState:
-    """Train (or resume) a run into folder ``out``: ``checkpoint.pt``, ``metrics.csv``,
-    ``policy.pt`` (the final actor). ``stop_after_episodes`` ends the call early (a checkpoint
-    is written first), as an interruption would."""
+    """Train (or resume) a run into folder ``out``: ``checkpoint.ckpt``, ``metrics.csv``,
+    ``policy.safetensors`` (the final actor). ``stop_after_episodes`` ends the call early (a
+    checkpoint is written first), as an interruption would."""
     out = Path(out)
-    ckpt = out / "checkpoint.pt"
+    ckpt = out / CHECKPOINT
     if resume:
         if not ckpt.exists():
-            raise ValueError(f"--resume: no checkpoint at {ckpt}; start without --resume")
+            older = " (checkpoint.pt there is from an older quadrl, which pickled it: it is not read)" if (out / "checkpoint.pt").exists() else ""
+            raise ValueError(f"--resume: no checkpoint at {ckpt}{older}; start without --resume")
         state, saved_config = load_checkpoint(ckpt)
         if saved_config != config:
             raise ValueError(f"--resume: {ckpt} was made with a different configuration ({saved_config}); use the same options")
@@ -188,11 +202,9 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
     save_checkpoint(ckpt, state, config)
     write_csv(out / "metrics.csv", state.metrics)
     if state.episodes >= c.episodes:
-        buf = io.BytesIO()
-        torch.save({"actor": state.agent.actor.state_dict(), "hidden": list(c.hidden), "controller": config.controller,
-                    "preset": c.preset, "seed": config.seed, "episodes": state.episodes, "wall_time_s": state.wall_time_s,
-                    "velocity_gains": velocity_gains_of(config)}, buf)
-        atomic_write_bytes(out / "policy.pt", buf.getvalue())
+        save_policy(out / POLICY, state.agent.actor, {
+            "hidden": list(c.hidden), "controller": config.controller, "preset": c.preset, "seed": config.seed,
+            "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(config)})
     return state
 
 
@@ -238,45 +250,71 @@ def collect_step(state: TrainState, c: SACConfig) -> int:
     return int(ended.sum())
 
 
+_REST = ("obs", "restarting", "episode_return", "rng", "episodes", "env_steps", "gradient_steps", "wall_time_s",
+         "metrics", "recent_returns", "losses")
+"""The fields of :class:`TrainState` besides the learner, the buffer and the environment."""
+
+
 def save_checkpoint(path: Path, state: TrainState, config: TrainConfig) -> None:
     """Atomically write the whole run state (the previous checkpoint stays intact until the new
-    one is complete)."""
+    one is complete), as tensors and plain data behind a SHA-256."""
     agent = state.agent
     payload = {
-        "config": config,
+        "config": asdict(config),
         "actor": agent.actor.state_dict(), "critics": agent.critics.state_dict(), "targets": agent.targets.state_dict(),
         "log_alpha": agent.log_alpha.detach().clone(),
         "actor_opt": agent.actor_opt.state_dict(), "critic_opt": agent.critic_opt.state_dict(), "alpha_opt": agent.alpha_opt.state_dict(),
         "torch_rng": torch.get_rng_state(),
         "buffer": {"size": state.buffer.size, "cursor": state.buffer.cursor,
-                   "arrays": {k: v[: state.buffer.size] for k, v in state.buffer.arrays.items()}},
-        "env": pickle.dumps(state.env),
-        "rest": {k: getattr(state, k) for k in ("obs", "restarting", "episode_return", "rng", "episodes", "env_steps",
-                                                 "gradient_steps", "wall_time_s", "metrics", "recent_returns", "losses")},
+                   "arrays": {k: torch.from_numpy(v[: state.buffer.size]) for k, v in state.buffer.arrays.items()}},
+        "env": state_tree.capture(state.env),
+        "rest": state_tree.capture({k: getattr(state, k) for k in _REST}),
     }
     buf = io.BytesIO()
-    torch.save(payload, buf, pickle_protocol=4)
-    atomic_write_bytes(path, buf.getvalue())
+    torch.save(payload, buf)
+    atomic_write_checked(path, CHECKPOINT_KIND, buf.getbuffer())
+
+
+def config_from_dict(saved: dict) -> TrainConfig:
+    """The :class:`TrainConfig` a checkpoint recorded (``asdict`` form), validated as any."""
+    sac = dict(saved["sac"])
+    sac["hidden"] = tuple(sac["hidden"])
+    known = {f.name for f in fields(TrainConfig)}
+    return TrainConfig(**{**{k: v for k, v in saved.items() if k in known}, "sac": SACConfig(**sac)})
 
 
 def load_checkpoint(path: Path) -> tuple[TrainState, TrainConfig]:
-    payload = torch.load(path, weights_only=False)
-    config: TrainConfig = payload["config"]
+    """The run state and configuration of a checkpoint. ``ValueError`` (one line naming the
+    file and what to do) for a missing, truncated, damaged or foreign file; nothing in it runs."""
+    path = Path(path)
+    remedy = "start the run again without --resume (or into another --out)"
+    data = read_checked(path, CHECKPOINT_KIND, remedy)
+    try:
+        payload = torch.load(ViewReader(data), weights_only=True, map_location="cpu")
+        config = config_from_dict(payload["config"])
+    except Exception as e:  # the checksum matched, so this is a checkpoint of another quadrl version
+        raise ValueError(f"{path} holds a checkpoint this quadrl cannot read ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); {remedy}") from None
     c = config.sac
-    agent = SAC(c, seed=config.seed)
-    agent.actor.load_state_dict(payload["actor"])
-    agent.critics.load_state_dict(payload["critics"])
-    agent.targets.load_state_dict(payload["targets"])
-    with torch.no_grad():
-        agent.log_alpha.copy_(payload["log_alpha"])
-    agent.actor_opt.load_state_dict(payload["actor_opt"])
-    agent.critic_opt.load_state_dict(payload["critic_opt"])
-    agent.alpha_opt.load_state_dict(payload["alpha_opt"])
-    torch.set_rng_state(payload["torch_rng"])
-    saved = payload["buffer"]
-    buffer = ReplayBuffer(c.buffer_size, 12, 4)
-    for k, v in saved["arrays"].items():
-        buffer.arrays[k][: saved["size"]] = v
-    buffer.size, buffer.cursor = saved["size"], saved["cursor"]
-    state = TrainState(agent=agent, buffer=buffer, env=pickle.loads(payload["env"]), **payload["rest"])
+    state = new_state(config)  # the template the saved state is written into
+    agent = state.agent
+    try:
+        agent.actor.load_state_dict(payload["actor"])
+        agent.critics.load_state_dict(payload["critics"])
+        agent.targets.load_state_dict(payload["targets"])
+        with torch.no_grad():
+            agent.log_alpha.copy_(payload["log_alpha"])
+        agent.actor_opt.load_state_dict(payload["actor_opt"])
+        agent.critic_opt.load_state_dict(payload["critic_opt"])
+        agent.alpha_opt.load_state_dict(payload["alpha_opt"])
+        torch.set_rng_state(payload["torch_rng"])
+        saved = payload["buffer"]
+        for k, v in saved["arrays"].items():
+            state.buffer.arrays[k][: saved["size"]] = v.numpy()
+        state.buffer.size, state.buffer.cursor = int(saved["size"]), int(saved["cursor"])
+        state.env = state_tree.restore(state.env, payload["env"])
+        rest = state_tree.restore({k: getattr(state, k) for k in _REST}, payload["rest"])
+    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        raise ValueError(f"{path} does not fit this quadrl's {c.preset!r} run ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); {remedy}") from None
+    for k in _REST:
+        setattr(state, k, rest[k])
     return state, config

@@ -12,6 +12,10 @@ both held over the control step: an external force on the centre of mass in the 
 damaged motor). With zero force and unit efficiencies the arithmetic is exactly the paper
 model's (adding 0.0 and multiplying by 1.0 are exact), so its results stay bit-for-bit the same.
 
+Compiled with numba's NumPy error model: a vehicle whose state blows up (a division by a zero
+quaternion norm) turns NaN, which the environments end as a ``non_finite`` failure, instead of
+raising for the whole batch.
+
 Written for numba because the per-vehicle work is a few hundred flops: NumPy's per-call
 overhead would dominate at the batch sizes of a single Gymnasium environment (N = 1).
 """
@@ -25,7 +29,7 @@ from quadrl.parallel import parallel_chunks
 from quadrl.sim.vehicle import GRAVITY, YAW_DRAG_M
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def rotor_wrench(k_T, arm, rpm1, rpm2, rpm3, rpm4, e1=1.0, e2=1.0, e3=1.0, e4=1.0):
     """Body-frame collective thrust and torques of the plus-shaped quadrotor (SPEC 1).
 
@@ -48,7 +52,7 @@ def rotor_wrench(k_T, arm, rpm1, rpm2, rpm3, rpm4, e1=1.0, e2=1.0, e3=1.0, e4=1.
     )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _derivative(s, out, accel_per_thrust, ax, ay, az, tx, ty, tz, ixx, iyy, izz):
     """Time derivative of the 13-value state ``s`` (see :mod:`quadrl.sim.state`) into ``out``.
 
@@ -73,7 +77,7 @@ def _derivative(s, out, accel_per_thrust, ax, ay, az, tx, ty, tz, ixx, iyy, izz)
     out[12] = (tz - (iyy - ixx) * wx * wy) / izz
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _advance_vehicle(state, i, rpm, mass, arm, k_T, inertia, force, efficiency, h, n_substeps, y, tmp, k1, k2, k3, k4):
     """RK4 over ``n_substeps`` substeps of length ``h`` for vehicle ``i``, in place."""
     thrust, tx, ty, tz = rotor_wrench(k_T[i], arm[i], rpm[i, 0], rpm[i, 1], rpm[i, 2], rpm[i, 3],
@@ -103,7 +107,7 @@ def _advance_vehicle(state, i, rpm, mass, arm, k_T, inertia, force, efficiency, 
         state[i, j] = y[j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _integrate_range(state, rpm, mass, arm, k_T, inertia, force, efficiency, dt, n_substeps, start, stop):
     h = dt / n_substeps
     work = np.empty((6, 13))
@@ -112,7 +116,7 @@ def _integrate_range(state, rpm, mass, arm, k_T, inertia, force, efficiency, dt,
                          work[0], work[1], work[2], work[3], work[4], work[5])
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, error_model="numpy")
 def _integrate_parallel(state, rpm, mass, arm, k_T, inertia, force, efficiency, dt, n_substeps, chunks):
     # Vehicles are independent, so splitting the batch into chunks changes no number.
     n = state.shape[0]

@@ -4,17 +4,24 @@ CMA-ES searches an unbounded vector ``x``; each coordinate maps into its bounds 
 ``value = lb + (ub - lb) (1 - cos x) / 2``. sigma0 = 2.0, pycma's default population, 1000
 iterations, the same 100 training-set vehicles for every candidate.
 
-A run checkpoints every few iterations (the pickled strategy, NumPy's global random state that
-pycma draws from, the fitness log), each write atomic, so ``resume=True`` continues exactly
-where an interrupted run stopped and reaches the same result as an uninterrupted one.
+A run checkpoints every few iterations, each write atomic: a JSON file (behind a SHA-256 header,
+:func:`quadrl.io.read_checked`) with the configuration, pycma's options and, for every finished
+iteration, the fitness of each candidate and a SHA-256 of the candidates. Nothing in it is code.
+``resume=True`` re-creates the strategy with the same seed and replays ask/tell with the recorded
+fitnesses (pycma is deterministic given its seed; each replayed population is checked against
+its recorded hash), so an interrupted run continues exactly where it stopped and reaches the
+same result as an uninterrupted one.
+
+The population is scored by worker processes that end with the tuning process, however it ends
+(:func:`quadrl.io.process_pool`).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
-import pickle
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -25,7 +32,7 @@ from tqdm.auto import tqdm
 
 from quadrl import __version__
 from quadrl.controllers.gains import GAIN_NAMES, TRAJECTORY_NAMES, PIDGains, save_gains
-from quadrl.io import atomic_write_bytes, git_commit, write_csv
+from quadrl.io import atomic_write_checked, git_commit, process_pool, read_checked, write_csv
 from quadrl.tune import fitness
 
 # [paper 4.1.1, SPEC 6] Search bounds, in the search-vector order of GAIN_NAMES (+ T_e, r_t).
@@ -139,7 +146,7 @@ class PopulationScorer:
     def __init__(self, config: TuneConfig):
         self.config = config
         self.workers = config.workers or (os.cpu_count() or 1)
-        self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+        self.pool = process_pool(self.workers) if self.workers > 1 else None
 
     def __call__(self, values: np.ndarray) -> np.ndarray:
         if self.pool is None:
@@ -153,35 +160,58 @@ class PopulationScorer:
             self.pool.shutdown()
 
 
+CHECKPOINT_KIND = "tune-checkpoint"
+
+
 def checkpoint_path(out: Path) -> Path:
-    return out.with_name(out.stem + ".checkpoint.pkl")
+    """``<out>.checkpoint``: one header line with its SHA-256, then JSON."""
+    return out.with_name(out.stem + ".checkpoint")
 
 
 def log_path(out: Path) -> Path:
     return out.with_name(out.stem + ".log.csv")
 
 
+def candidates_sha256(xs) -> str:
+    """SHA-256 of a population (float64, row by row): what a replayed ask must give again."""
+    return hashlib.sha256(np.ascontiguousarray(np.asarray(xs, dtype=np.float64)).tobytes()).hexdigest()
+
+
 def tune(config: TuneConfig, out: str | Path, *, resume: bool = False, progress: bool = True) -> PIDGains:
     """Run (or resume) a tuning and write the gains file ``out``, its fitness log
-    ``<out>.log.csv`` and its checkpoint ``<out>.checkpoint.pkl``. Returns the best gains."""
+    ``<out>.log.csv`` and its checkpoint ``<out>.checkpoint``. Returns the best gains."""
     out = Path(out)
     ckpt = checkpoint_path(out)
     lower, upper = bounds(config.controller)
+    x0 = to_search(start_values(config.controller), lower, upper)
     if resume:
         if not ckpt.exists():
-            raise ValueError(f"--resume: no checkpoint at {ckpt}; start without --resume")
-        saved = pickle.loads(ckpt.read_bytes())
+            legacy = ckpt.with_name(ckpt.name + ".pkl")
+            older = f" ({legacy.name} there is from an older quadrl, which pickled it: it is not read)" if legacy.exists() else ""
+            raise ValueError(f"--resume: no checkpoint at {ckpt}{older}; start without --resume")
+        saved = read_tune_checkpoint(ckpt)
         for key in RESULT_FIELDS:
             if saved["config"][key] != getattr(config, key):
                 raise ValueError(f"--resume: checkpoint {ckpt} was made with {key} = {saved['config'][key]!r}, not {getattr(config, key)!r}")
-        es, history, wall = saved["es"], saved["history"], saved["wall_time_s"]
-        np.random.set_state(saved["numpy_random_state"])
+        done = len(saved["iterations"])
+        if done > config.iterations:
+            raise ValueError(f"--resume: checkpoint {ckpt} has {done} iterations done, more than iterations = {config.iterations}; "
+                             f"ask for at least {done} (exactly {done} rewrites the gains from it)")
+        options = saved["options"]
+        expected = {"seed": config.seed, "verbose": -9, **({"popsize": config.popsize} if config.popsize else {})}
+        maxiter = options.get("maxiter")
+        if {k: v for k, v in options.items() if k != "maxiter"} != expected or not isinstance(maxiter, int) or maxiter < 1:
+            raise ValueError(f"--resume: checkpoint {ckpt} holds pycma options {options}, not those of this run ({expected} and maxiter); "
+                             "start again without --resume")
+        es = cma.CMAEvolutionStrategy(x0, SIGMA0, options)
+        iterations = replay(es, saved["iterations"], ckpt, saved.get("cma_version"))
+        history, wall = saved["history"], saved["wall_time_s"]
     else:
         options = {"seed": config.seed, "verbose": -9, "maxiter": config.iterations}
         if config.popsize:
             options["popsize"] = config.popsize
-        es = cma.CMAEvolutionStrategy(to_search(start_values(config.controller), lower, upper), SIGMA0, options)
-        history, wall = [], 0.0
+        es = cma.CMAEvolutionStrategy(x0, SIGMA0, options)
+        iterations, history, wall = [], [], 0.0
 
     scorer = PopulationScorer(config)
     started = time.perf_counter() - wall
@@ -191,6 +221,7 @@ def tune(config: TuneConfig, out: str | Path, *, resume: bool = False, progress:
             xs = es.ask()
             scores = scorer(to_values(np.array(xs), lower, upper))
             es.tell(xs, scores.tolist())
+            iterations.append({"fitness": [float(f) for f in scores], "candidates_sha256": candidates_sha256(xs)})
             history.append({
                 "iteration": len(history) + 1, "best": float(scores.min()), "median": float(np.median(scores)),
                 "best_so_far": float(es.result.fbest), "sigma": float(es.sigma),
@@ -199,7 +230,7 @@ def tune(config: TuneConfig, out: str | Path, *, resume: bool = False, progress:
             bar.update(1)
             bar.set_postfix(best=f"{es.result.fbest:.4g}", median=f"{history[-1]['median']:.4g}")
             if len(history) % config.checkpoint_every == 0 or len(history) == config.iterations:
-                _checkpoint(ckpt, out, config, es, history, time.perf_counter() - started)
+                _checkpoint(ckpt, out, config, options, iterations, history, time.perf_counter() - started)
     finally:
         bar.close()
         scorer.close()
@@ -224,10 +255,42 @@ def tune(config: TuneConfig, out: str | Path, *, resume: bool = False, progress:
     return gains
 
 
-def _checkpoint(ckpt: Path, out: Path, config: TuneConfig, es, history: list, wall: float) -> None:
+def _checkpoint(ckpt: Path, out: Path, config: TuneConfig, options: dict, iterations: list, history: list, wall: float) -> None:
     state = {
-        "config": asdict(config), "es": es, "history": history, "wall_time_s": wall,
-        "numpy_random_state": np.random.get_state(),
+        "config": asdict(config), "options": options, "cma_version": cma.__version__,
+        "iterations": iterations, "history": history, "wall_time_s": wall,
     }
-    atomic_write_bytes(ckpt, pickle.dumps(state))
+    # Python's JSON writes inf (a diverging velocity candidate) as Infinity and reads it back.
+    atomic_write_checked(ckpt, CHECKPOINT_KIND, json.dumps(state, allow_nan=True).encode("utf-8"))
     write_csv(log_path(out), history)
+
+
+def read_tune_checkpoint(ckpt: Path) -> dict:
+    """A tuning checkpoint's content, checked; ``ValueError`` (one line) otherwise."""
+    remedy = "start the tuning again without --resume (or with another --out)"
+    data = read_checked(ckpt, CHECKPOINT_KIND, remedy)
+    try:
+        saved = json.loads(bytes(data))
+        ok = (isinstance(saved, dict) and isinstance(saved.get("config"), dict) and isinstance(saved.get("options"), dict)
+              and isinstance(saved.get("iterations"), list) and isinstance(saved.get("history"), list)
+              and all(isinstance(r, dict) and isinstance(r.get("fitness"), list) and isinstance(r.get("candidates_sha256"), str)
+                      for r in saved["iterations"])
+              and len(saved["history"]) == len(saved["iterations"])
+              and all(k in saved["config"] for k in RESULT_FIELDS) and isinstance(saved.get("wall_time_s"), (int, float)))
+    except (UnicodeDecodeError, json.JSONDecodeError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{ckpt} does not hold a tuning checkpoint of this quadrl (its checksum matches, its content does not); {remedy}")
+    return saved
+
+
+def replay(es, iterations: list[dict], ckpt: Path, cma_version: str | None) -> list[dict]:
+    """Bring a fresh strategy to where the checkpointed run was: ask, check the population
+    against its recorded hash, tell the recorded fitnesses. Returns the records."""
+    for k, record in enumerate(iterations, 1):
+        xs = es.ask()
+        if candidates_sha256(xs) != record["candidates_sha256"] or len(record["fitness"]) != len(xs):
+            raise ValueError(f"--resume: replaying iteration {k} of {ckpt} gives other candidates than the run recorded "
+                             f"(pycma {cma.__version__} here, {cma_version} when it was written); start again without --resume")
+        es.tell(xs, [float(f) for f in record["fitness"]])
+    return list(iterations)

@@ -145,16 +145,22 @@ def velocity_errors(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
     controller.reset(n, dt)
     velocity_sp, yaw_rate_sp = velocity_schedule(dt)
     error = np.zeros(n)
+    diverged = np.zeros(n, dtype=bool)
     measurement.update(sim.state, zeros3, zeros)
     for k in range(velocity_sp.shape[0]):
-        action = controller.track(measurement.obs, np.broadcast_to(velocity_sp[k], (n, 3)), np.full(n, yaw_rate_sp[k]), targets)
+        obs = measurement.obs
+        bad = ~np.isfinite(obs).all(axis=1)
+        if bad.any():  # a candidate that blew a vehicle's state up scores inf; the rest fly on
+            diverged |= bad
+            obs = np.where(bad[:, None], 0.0, obs)
+        action = controller.track(obs, np.broadcast_to(velocity_sp[k], (n, 3)), np.full(n, yaw_rate_sp[k]), targets)
         state = sim.step(normalized_to_rpm(action))
         measurement.update(state, zeros3, zeros)
         obs = measurement.obs
         # Euler yaw rate from the body rates: psi_dot = (q sin(phi) + r cos(phi)) / cos(theta).
         yaw_rate = (obs[:, Q] * np.sin(obs[:, PHI]) + obs[:, R] * np.cos(obs[:, PHI])) / np.maximum(np.cos(obs[:, THETA]), 1e-6)
         error += dt * (np.abs(state[:, VEL] - velocity_sp[k]).sum(axis=1) + np.abs(yaw_rate - yaw_rate_sp[k]))
-    error = np.where(np.isfinite(error), error, np.inf)
+    error = np.where(np.isfinite(error) & ~diverged, error, np.inf)
     return error.reshape(c, v)
 
 

@@ -1,0 +1,89 @@
+"""Deploying a learned controller: ``export(controller, fmt, out)`` writes its policy as an ONNX
+model, as a dependency-free C99 ``.h``/``.c`` pair (the cascade with its velocity PID), or as a
+safetensors policy file (the project's own format, :mod:`quadrl.rl.policy_file`; this converts a
+legacy ``.pt`` policy), the same bytes for the same input. ``quadrl export`` is this function on
+the command line.
+
+Importing this package is cheap (no torch, no onnx): the CLI reads its choices from here.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+EXPORTABLE = ("fully-learned", "fixed", "cascade")
+"""Controllers that can be exported: the learned ones, a policy file drives them."""
+FORMATS = ("onnx", "c", "safetensors")
+"""Export formats."""
+
+
+def output_paths(fmt: str, out: str | Path) -> list[Path]:
+    """The files ``export`` writes for ``--out``: ``[out]`` for ONNX and safetensors, ``[NAME.c,
+    NAME.h]`` for C."""
+    if fmt not in FORMATS:
+        raise ValueError(f"format {fmt!r} is unknown; choose one of {list(FORMATS)}")
+    if fmt == "safetensors" and Path(out).suffix != ".safetensors":
+        raise ValueError(f"--out {out}: a safetensors policy file is NAME.safetensors")
+    if fmt == "c":
+        from quadrl.deploy.c_export import c_paths
+
+        return list(c_paths(out))
+    return [Path(out)]
+
+
+def check_writable(path: str | Path) -> None:
+    """``ValueError`` unless ``path`` can be written as a file: not a folder, and its nearest
+    existing parent a folder this process may write into (missing folders are created)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"output {path} is a folder; give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"output {path} exists and cannot be overwritten (no write permission)")
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"output {path} cannot be written: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"output {path} cannot be written: no write permission in {parent}")
+
+
+def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None = None) -> list[Path]:
+    """Export ``controller``'s policy (``policy``: a policy file; default the shipped one) as
+    ``fmt`` to ``out``; returns the files written. The output paths are checked before the
+    policy is read, so a bad ``out`` fails at once."""
+    if controller not in EXPORTABLE:
+        raise ValueError(f"controller {controller!r} cannot be exported; choose one of {list(EXPORTABLE)}")
+    paths = output_paths(fmt, out)
+    for path in paths:
+        check_writable(path)
+
+    if fmt == "safetensors":
+        from quadrl.deploy.policy import load_learned
+        from quadrl.rl.policy_file import save_policy
+
+        learned, _ = load_learned(controller, policy)
+        metadata = {k: v for k, v in learned.metadata.items() if k not in ("format", "version")}
+        save_policy(paths[0], learned.actor, metadata)
+        return paths
+
+    from quadrl.deploy.policy import read_policy
+    from quadrl.io import atomic_write_bytes, atomic_write_text
+
+    exported = read_policy(controller, policy)
+    if fmt == "onnx":
+        from quadrl.deploy.onnx_export import to_onnx
+
+        atomic_write_bytes(paths[0], to_onnx(exported))
+    else:
+        from quadrl.deploy.c_export import to_c
+
+        source, header = paths
+        h_text, c_text = to_c(exported, source.stem)
+        atomic_write_text(header, h_text)
+        atomic_write_text(source, c_text)
+    return paths
+
+
+__all__ = ["EXPORTABLE", "FORMATS", "check_writable", "export", "output_paths"]

@@ -1,0 +1,505 @@
+"""A policy as a dependency-free C99 ``.h``/``.c`` pair, and a controller that flies the compiled code.
+
+The generated code allocates nothing and includes only ``<math.h>`` (link with ``-lm``):
+
+.. code-block:: c
+
+    quadrl_policy_state s;
+    float obs[12], action[4];
+    quadrl_policy_reset(&s);                  /* at the start of every flight */
+    quadrl_policy_act(&s, obs, action);       /* once per control step */
+
+- ``quadrl_policy_network(obs, out)``: the policy network alone, ``tanh(mean)`` [SPEC 7].
+- Weights are ``static const float`` arrays, each float printed with ``%.9g`` (it reads back as the
+  same float), stored transposed (``[in][out]``) so the inner loop runs over outputs and
+  vectorizes; inputs that are exactly 0 (half of every ReLU layer) are skipped, which changes
+  no result. Each sum runs in float with ``fmaf`` over the inputs in order and adds the bias last:
+  the rounding of PyTorch's float32 matrix product, so the two agree to ~1e-7 even for inputs of
+  1e3 (a multiply and an add, ``-DQUADRL_POLICY_NO_FMA``, differ by up to 1.5e-4 there). Fast
+  where ``fmaf`` is an instruction (``-march=native``/``-mfma`` on x86-64, aarch64, Cortex-M4F/M7).
+- The cascade also carries its velocity PID [SPEC 5], in double as the Python one
+  (:class:`quadrl.controllers.pose_pid.VelocityPID`: anti-windup clamp, derivative on the measured
+  velocity and yaw rate, zero at the first step, tilt setpoints rotated by yaw and clipped to
+  30 degrees, plus-shape allocation clipped to [-1, 1]), at ``QUADRL_POLICY_DT_S`` = 1/40 s.
+  It needs the absolute yaw ``psi = e_psi + psi_target`` (the velocity estimate and the
+  setpoints are world-frame), so it takes the target yaw: ``quadrl_policy_act_target(s, obs,
+  target_yaw, action)``; ``quadrl_policy_act`` is that with a target yaw of 0 (both paper tasks).
+  The target position is not needed (the velocity PID reads no position).
+
+Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) are printed from the
+Python modules that define them, so the two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import math
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from quadrl import __version__
+from quadrl.controllers.base import Targets, check_observations
+from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT_RAD
+from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
+from quadrl.deploy.policy import ACTION_SIZE, OBS_SIZE, ExportedPolicy
+
+CONTROL_DT_S = 1.0 / 40.0
+"""Control period the cascade's velocity PID integrates and differentiates with [SPEC 5: 40 Hz]."""
+CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror")
+"""The flags the generated code is tested with (it compiles warning-free under them)."""
+_STEM = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]*$")
+
+
+def c_float(x) -> str:
+    """A float32 as a C float literal that reads back as the same float (``%.9g``)."""
+    x = float(np.float32(x))
+    if not math.isfinite(x):
+        raise ValueError(f"cannot write the non-finite weight {x!r} as C")
+    s = "%.9g" % x
+    if not any(ch in s for ch in ".e"):
+        s += ".0"
+    return s + "f"
+
+
+def c_double(x: float) -> str:
+    """A double as a C literal that reads back as the same double (``%.17g``); inf as HUGE_VAL."""
+    x = float(x)
+    if math.isinf(x):
+        return "HUGE_VAL" if x > 0 else "-HUGE_VAL"
+    if math.isnan(x):
+        raise ValueError("cannot write NaN as a C constant")
+    s = "%.17g" % x
+    if not any(ch in s for ch in ".e"):
+        s += ".0"
+    return s
+
+
+def _comment_lines(text: str) -> list[str]:
+    """Text safe inside a C block comment: no ``*/``, no trigraph (``??x``)."""
+    safe = text.replace("*/", "* /").replace("??", "? ?")
+    return [f" * {line}".rstrip() for line in safe.splitlines()]
+
+
+def _array(name: str, values: np.ndarray, per_line: int = 8) -> str:
+    """``static const float NAME[a][b] = {...};`` for a 1-D or 2-D float32 array."""
+    values = np.asarray(values, dtype=np.float32)
+    dims = "".join(f"[{d}]" for d in values.shape)
+
+    def row(v: np.ndarray, indent: str) -> str:
+        items = [c_float(x) for x in v]
+        lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
+        return indent + f",\n{indent}".join(lines)
+
+    if values.ndim == 1:
+        body = row(values, "    ")
+    else:
+        body = ",\n".join("    {\n" + row(r, "        ") + "\n    }" for r in values)
+    return f"static const float {name}{dims} = {{\n{body}\n}};\n"
+
+
+def _guard(stem: str) -> str:
+    return "QUADRL_" + re.sub(r"[^A-Za-z0-9]", "_", stem).upper() + "_H"
+
+
+def _network_code(policy: ExportedPolicy) -> tuple[str, str]:
+    """Weight arrays and the body of ``quadrl_policy_network``."""
+    arrays, body = [], []
+    widths = [layer.weight.shape[0] for layer in policy.layers]
+    body.append("    int i, j;")
+    for k in range(len(policy.layers) - 1):
+        body.append(f"    float h{k}[{widths[k]}];")
+    body.append(f"    float m[{ACTION_SIZE}];")
+    current = "obs"
+    for k, layer in enumerate(policy.layers):
+        n_out, n_in = layer.weight.shape
+        arrays.append(f"/* layer {k}: {n_in} -> {n_out}, {layer.activation}; weight stored transposed [in][out] */\n")
+        arrays.append(_array(f"W{k}", layer.weight.T))
+        arrays.append(_array(f"B{k}", layer.bias))
+        out = "m" if k == len(policy.layers) - 1 else f"h{k}"
+        body += [
+            f"    /* layer {k}: {n_in} -> {n_out}, {layer.activation} */",
+            f"    for (i = 0; i < {n_out}; ++i) {out}[i] = 0.0f;",
+            f"    for (j = 0; j < {n_in}; ++j) {{",
+            f"        const float x = {current}[j];",
+            "        if (x == 0.0f) continue; /* exact: w * 0 adds nothing */",
+            f"        for (i = 0; i < {n_out}; ++i) {out}[i] = QUADRL_MAC({out}[i], W{k}[j][i], x);",
+            "    }",
+            f"    for (i = 0; i < {n_out}; ++i) {out}[i] += B{k}[i];",
+        ]
+        if layer.activation == "relu":
+            body.append(f"    for (i = 0; i < {n_out}; ++i) {out}[i] = {out}[i] > 0.0f ? {out}[i] : 0.0f;")
+        elif layer.activation == "tanh":
+            body.append(f"    for (i = 0; i < {n_out}; ++i) {out}[i] = tanhf({out}[i]);")
+        elif layer.activation != "none":
+            raise ValueError(f"layer {k}: activation {layer.activation!r} has no C form")
+        current = out
+    if policy.layers[-1].activation != "tanh":
+        raise ValueError("the policy's last layer must end in tanh (the deterministic action, SPEC 7)")
+    body.append(f"    for (i = 0; i < {ACTION_SIZE}; ++i) out[i] = m[i];")
+    return "".join(arrays), "\n".join(body)
+
+
+def _allocation_rows() -> list[str]:
+    """``a_i = sum_j Delta_ij delta_j`` written out from :data:`ALLOCATION` [SPEC 5]."""
+    rows = []
+    for i, coefficients in enumerate(ALLOCATION):
+        terms = []
+        for j, c in enumerate(coefficients):
+            if c == 0.0:
+                continue
+            sign = "-" if c < 0 else "+"
+            magnitude = "" if abs(c) == 1.0 else f"{c_double(abs(c))} * "
+            terms.append((sign, f"{magnitude}delta[{j}]"))
+        expr = ("-" if terms[0][0] == "-" else "") + terms[0][1] + "".join(f" {s} {t}" for s, t in terms[1:])
+        rows.append(f"    a[{i}] = {expr};")
+    return rows
+
+
+def _pid_code(policy: ExportedPolicy) -> str:
+    g = policy.velocity_gains
+
+    def term(kp, ki, kd, what):
+        bound = INTEGRAL_LIMIT / ki if ki > 0.0 else math.inf
+        return f"    {{{c_double(kp)}, {c_double(ki)}, {c_double(kd)}, {c_double(bound)}}}, /* {what} */"
+
+    xy = (g.kp_xy, g.ki_xy, g.kd_xy)
+    rp = (g.kp_rp, g.ki_rp, g.kd_rp)
+    terms = [term(*xy, "x velocity -> pitch/roll"), term(*xy, "y velocity -> pitch/roll"),
+             term(g.kp_z, g.ki_z, g.kd_z, "z velocity -> throttle"), term(*rp, "roll"), term(*rp, "pitch"),
+             term(g.kp_yaw, g.ki_yaw, g.kd_yaw, "yaw rate -> yaw")]
+    return "\n".join([
+        "/* Velocity PID [SPEC 5], as quadrl.controllers.pose_pid.VelocityPID with the policy's gains:",
+        " * u = kp e + ki integral(e dt) + kd d, the integral clamped to |ki integral| <= 1 (bound = 1/ki). */",
+        "typedef struct { double kp, ki, kd, bound; } pid_gains;",
+        "static const pid_gains PID[6] = {",
+        *terms,
+        "};",
+        "enum { PID_VX, PID_VY, PID_VZ, PID_ROLL, PID_PITCH, PID_YAW_RATE };",
+        f"static const double PI = {c_double(math.pi)};",
+        f"static const double TWO_PI = {c_double(2.0 * math.pi)};",
+        f"static const double MAX_TILT_RAD = {c_double(MAX_TILT_SETPOINT_RAD)}; /* 30 degrees */",
+        f"static const double VELOCITY_SCALE_M_S = {c_double(VELOCITY_SCALE_M_S)};",
+        f"static const double YAW_RATE_SCALE_RAD_S = {c_double(YAW_RATE_SCALE_RAD_S)};",
+        "",
+        "static double pid_step(double *integral, const pid_gains *g, double error, double derivative)",
+        "{",
+        "    double v = *integral + error * QUADRL_POLICY_DT_S;",
+        "    if (v > g->bound) v = g->bound;",
+        "    else if (v < -g->bound) v = -g->bound;",
+        "    *integral = v;",
+        "    return g->kp * error + g->ki * v + g->kd * derivative;",
+        "}",
+        "",
+        "static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }",
+        "",
+        "/* (a + pi) mod 2 pi - pi, the remainder taking the divisor's sign (numpy's %). */",
+        "static double wrap_angle(double a)",
+        "{",
+        "    double r = fmod(a + PI, TWO_PI);",
+        "    if (r < 0.0) r += TWO_PI;",
+        "    return r - PI;",
+        "}",
+        "",
+        "void quadrl_policy_act_target(quadrl_policy_state *s, const float obs[12], float target_yaw, float action[4])",
+        "{",
+        "    float net[4];",
+        "    double sp[4], v[3], command[3], delta[4], a[4], accel[3], yaw_accel, yaw_rate;",
+        "    double roll = obs[4], pitch = obs[5], yaw = wrap_angle((double)obs[3] + (double)target_yaw);",
+        "    double x = obs[6], y = obs[7], z = obs[8];",
+        "    double cr = cos(roll), cp = cos(pitch), cy = cos(yaw), sr = sin(roll), sp_ = sin(pitch), sy = sin(yaw);",
+        "    double forward, left, roll_sp, pitch_sp;",
+        "    int k;",
+        "    quadrl_policy_network(obs, net);",
+        "    for (k = 0; k < 4; ++k) sp[k] = clip((double)net[k], -1.0, 1.0);",
+        "    for (k = 0; k < 3; ++k) sp[k] *= VELOCITY_SCALE_M_S;",
+        "    sp[3] *= YAW_RATE_SCALE_RAD_S;",
+        "    /* World-frame velocity R(roll, pitch, yaw) (u, v, w), ZYX. */",
+        "    v[0] = cy * cp * x + (cy * sp_ * sr - sy * cr) * y + (cy * sp_ * cr + sy * sr) * z;",
+        "    v[1] = sy * cp * x + (sy * sp_ * sr + cy * cr) * y + (sy * sp_ * cr - cy * sr) * z;",
+        "    v[2] = -sp_ * x + cp * sr * y + cp * cr * z;",
+        "    yaw_rate = obs[11];",
+        "    if (s->steps == 0) { /* no previous measurement: derivative 0 */",
+        "        for (k = 0; k < 3; ++k) s->previous_velocity[k] = v[k];",
+        "        s->previous_yaw_rate = yaw_rate;",
+        "    }",
+        "    /* Derivative of the error = - derivative of the measurement (setpoints are steps). */",
+        "    for (k = 0; k < 3; ++k) accel[k] = (v[k] - s->previous_velocity[k]) / QUADRL_POLICY_DT_S;",
+        "    yaw_accel = (yaw_rate - s->previous_yaw_rate) / QUADRL_POLICY_DT_S;",
+        "    for (k = 0; k < 3; ++k) s->previous_velocity[k] = v[k];",
+        "    s->previous_yaw_rate = yaw_rate;",
+        "    for (k = 0; k < 3; ++k) command[k] = pid_step(&s->integral[PID_VX + k], &PID[PID_VX + k], sp[k] - v[k], -accel[k]);",
+        "    delta[3] = pid_step(&s->integral[PID_YAW_RATE], &PID[PID_YAW_RATE], sp[3] - yaw_rate, -yaw_accel);",
+        "    /* Horizontal commands -> tilt setpoints in the heading frame: +pitch forward, +roll right. */",
+        "    forward = cy * command[0] + sy * command[1];",
+        "    left = -sy * command[0] + cy * command[1];",
+        "    roll_sp = clip(-left, -MAX_TILT_RAD, MAX_TILT_RAD);",
+        "    pitch_sp = clip(forward, -MAX_TILT_RAD, MAX_TILT_RAD);",
+        "    delta[0] = command[2]; /* throttle */",
+        "    delta[1] = pid_step(&s->integral[PID_ROLL], &PID[PID_ROLL], roll_sp - roll, -(double)obs[9]);",
+        "    delta[2] = pid_step(&s->integral[PID_PITCH], &PID[PID_PITCH], pitch_sp - pitch, -(double)obs[10]);",
+        "    /* Plus-shape allocation [SPEC 5], then clipped to [-1, 1]. */",
+        *_allocation_rows(),
+        "    for (k = 0; k < 4; ++k) action[k] = (float)clip(a[k], -1.0, 1.0);",
+        "    s->steps += 1;",
+        "}",
+        "",
+        "void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4])",
+        "{",
+        "    quadrl_policy_act_target(s, obs, 0.0f, action);",
+        "}",
+        "",
+        "void quadrl_policy_reset(quadrl_policy_state *s)",
+        "{",
+        "    int k;",
+        "    for (k = 0; k < 6; ++k) s->integral[k] = 0.0;",
+        "    for (k = 0; k < 3; ++k) s->previous_velocity[k] = 0.0;",
+        "    s->previous_yaw_rate = 0.0;",
+        "    s->steps = 0;",
+        "}",
+        "",
+    ])
+
+
+def _motor_code() -> str:
+    return "\n".join([
+        "void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4])",
+        "{",
+        "    quadrl_policy_network(obs, action);",
+        "    s->steps += 1;",
+        "}",
+        "",
+        "void quadrl_policy_reset(quadrl_policy_state *s)",
+        "{",
+        "    s->steps = 0;",
+        "}",
+        "",
+    ])
+
+
+def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]:
+    """(header, source) of ``policy``; the source includes ``"STEM.h"``."""
+    if not _STEM.match(stem):
+        raise ValueError(f"C file name {stem!r} must be letters, digits, '_', '.' or '-', starting with a letter or '_'")
+    cascade = policy.velocity_gains is not None
+    provenance = policy.provenance
+    guard = _guard(stem)
+    state_members = ["    unsigned long steps; /* calls of quadrl_policy_act since the last reset */"]
+    if cascade:
+        state_members += [
+            "    double integral[6]; /* PID integrals: x, y, z velocity; roll, pitch; yaw rate */",
+            "    double previous_velocity[3]; /* world-frame velocity at the previous step (m/s) */",
+            "    double previous_yaw_rate; /* body yaw rate at the previous step (rad/s) */",
+        ]
+    action_doc = (
+        ["action: 4 normalized motor speeds a_i in [-1, 1] of the plus frame, motor 1 on body +y,",
+         "2 on -x, 3 on -y, 4 on +x (torques L (T1 - T3), L (T2 - T4), b (T1 - T2 + T3 - T4));",
+         "Omega_i = 5323 (1 + a_i) RPM, clipped to [0, 10646] (SPEC 1)."]
+    )
+    if cascade:
+        action_doc = [
+            "quadrl_policy_network gives the policy's velocity setpoints (v_x, v_y, v_z in units of 1 m/s,",
+            "world frame, and yaw rate in units of 1 rad/s, each in [-1, 1]); quadrl_policy_act runs them",
+            "through the velocity PID and returns the motor actions:",
+        ] + action_doc
+    header = "\n".join([
+        "/* quadrl exported policy: " + policy.controller,
+        " *",
+        f" * Generated by `quadrl export` (quadrl {__version__}, commit {provenance['commit']}) from",
+        f" * {provenance['policy_file']} (sha256 {provenance['policy_sha256']}).",
+        " * Plain C99: no allocation, no dependency beyond <math.h> (link with -lm).",
+        " *",
+        " * obs: 12 floats, in this order (SPEC 3):",
+        " *   [0..2] e_x, e_y, e_z  position - target on world axes (m; world z up), scaled to length 1 m",
+        " *                         when it is longer (the policies were trained and tested with that)",
+        " *   [3]    e_psi          wrap(yaw - target yaw) to [-pi, pi) (rad)",
+        " *   [4..5] phi, theta     roll and pitch, ZYX Euler angles (rad)",
+        " *   [6..8] u, v, w        body-frame velocity (m/s; body x forward, y left, z up)",
+        " *   [9..11] p, q, r       body angular rates (rad/s)",
+        *_comment_lines("\n".join(action_doc)),
+        *([" * The velocity PID runs at QUADRL_POLICY_DT_S (1/40 s) and needs the target yaw: call",
+           " * quadrl_policy_act_target(s, obs, target_yaw, action); quadrl_policy_act assumes target yaw 0."]
+          if cascade else []),
+        " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
+        " *",
+        " * Provenance:",
+        *_comment_lines(json.dumps(provenance, sort_keys=True, indent=1)),
+        " */",
+        f"#ifndef {guard}",
+        f"#define {guard}",
+        "",
+        "#ifdef __cplusplus",
+        'extern "C" {',
+        "#endif",
+        "",
+        f"#define QUADRL_POLICY_OBS_SIZE {OBS_SIZE}",
+        f"#define QUADRL_POLICY_ACTION_SIZE {ACTION_SIZE}",
+        f'#define QUADRL_POLICY_CONTROLLER "{policy.controller}"',
+        f'#define QUADRL_POLICY_SHA256 "{provenance["policy_sha256"]}"',
+        *(["#ifndef QUADRL_POLICY_DT_S",
+           f"#define QUADRL_POLICY_DT_S {c_double(CONTROL_DT_S)} /* control period (s), 40 Hz [SPEC 5] */",
+           "#endif"] if cascade else []),
+        "",
+        "typedef struct {",
+        *state_members,
+        "} quadrl_policy_state;",
+        "",
+        "/* Forget everything: a new flight starts. */",
+        "void quadrl_policy_reset(quadrl_policy_state *s);",
+        "/* One control step: observation -> 4 motor actions in [-1, 1]. */",
+        "void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4]);",
+        *(["/* One control step with the target yaw (rad, world frame) the observation's e_psi refers to. */",
+           "void quadrl_policy_act_target(quadrl_policy_state *s, const float obs[12], float target_yaw, float action[4]);"]
+          if cascade else []),
+        "/* The policy network alone (stateless): tanh of the actor's mean. */",
+        "void quadrl_policy_network(const float obs[12], float out[4]);",
+        "/* sizeof(quadrl_policy_state), for bindings that allocate it themselves. */",
+        "int quadrl_policy_state_bytes(void);",
+        "",
+        "#ifdef __cplusplus",
+        "}",
+        "#endif",
+        "",
+        f"#endif /* {guard} */",
+        "",
+    ])
+    arrays, network_body = _network_code(policy)
+    source = "\n".join([
+        f"/* quadrl exported policy: {policy.controller}; see {stem}.h. Generated, do not edit. */",
+        "#include <math.h>",
+        "",
+        f'#include "{stem}.h"',
+        "",
+        "/* acc + w x with one rounding (fmaf, C99): the order and rounding of PyTorch's float32",
+        " * matrix product (sum over inputs in order, the bias last), so the results agree to ~1e-7",
+        " * even for inputs of 1e3. Fast where the compiler inlines fmaf as an instruction (x86-64",
+        " * with -mfma or -march=native, aarch64, Cortex-M4F/M7); elsewhere it is a library call.",
+        " * -DQUADRL_POLICY_NO_FMA rounds twice instead (faster without hardware FMA; results then",
+        " * differ from PyTorch by up to ~1e-4 for inputs of 1e3, ~1e-6 for inputs of 1). */",
+        "/* No fused a * b + c where the code does not ask for it (clang contracts by default; GCC",
+        " * does not in ISO C mode): the results then do not depend on the target's flags. */",
+        "#if defined(__clang__)",
+        "#pragma STDC FP_CONTRACT OFF",
+        "#endif",
+        "#ifdef QUADRL_POLICY_NO_FMA",
+        "#define QUADRL_MAC(acc, w, x) ((acc) + (w) * (x))",
+        "#else",
+        "#define QUADRL_MAC(acc, w, x) fmaf((w), (x), (acc))",
+        "#endif",
+        "",
+        arrays,
+        "void quadrl_policy_network(const float obs[12], float out[4])",
+        "{",
+        network_body,
+        "}",
+        "",
+        "int quadrl_policy_state_bytes(void)",
+        "{",
+        "    return (int)sizeof(quadrl_policy_state);",
+        "}",
+        "",
+        _pid_code(policy) if cascade else _motor_code(),
+    ])
+    return header, source
+
+
+def c_paths(out: str | Path) -> tuple[Path, Path]:
+    """(``.c``, ``.h``) for ``--out``: ``DIR/NAME.c`` or ``DIR/NAME`` give ``NAME.c`` and ``NAME.h``."""
+    out = Path(out)
+    if out.suffix not in ("", ".c"):
+        raise ValueError(f"--out {out}: a C export is a .c file (its .h is written beside it); use NAME.c")
+    source = out if out.suffix == ".c" else out.with_name(out.name + ".c")
+    if not _STEM.match(source.stem):
+        raise ValueError(f"--out {out}: the C file's name must be letters, digits, '_', '.' or '-' "
+                         "(it is #included by that name)")
+    return source, source.with_suffix(".h")
+
+
+# ------------------------------------------------------------------------------------- running it
+def compile_shared(source: str | Path, library: str | Path, flags: tuple[str, ...] = CFLAGS) -> Path:
+    """Compile an exported ``.c`` into a shared library with the system C compiler."""
+    cc = shutil.which("cc")
+    if cc is None:
+        raise ValueError("no C compiler `cc` on PATH; install one (e.g. gcc) to build the exported C")
+    library = Path(library)
+    library.parent.mkdir(parents=True, exist_ok=True)
+    command = [cc, *flags, "-fPIC", "-shared", str(source), "-o", str(library), "-lm"]
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise ValueError(f"`{' '.join(command)}` failed:\n{done.stderr.strip()}")
+    return library
+
+
+class CPolicy:
+    """ctypes binding of a compiled export, one ``quadrl_policy_state`` per vehicle."""
+
+    def __init__(self, library: str | Path):
+        lib = ctypes.CDLL(str(Path(library).resolve()))
+        self.lib = lib
+        ptr = ctypes.c_void_p
+        for name, args in (("quadrl_policy_reset", [ptr]), ("quadrl_policy_act", [ptr, ptr, ptr]),
+                           ("quadrl_policy_network", [ptr, ptr])):
+            getattr(lib, name).argtypes = args
+            getattr(lib, name).restype = None
+        lib.quadrl_policy_state_bytes.restype = ctypes.c_int
+        self.state_bytes = int(lib.quadrl_policy_state_bytes())
+        self.has_target = hasattr(lib, "quadrl_policy_act_target")
+        if self.has_target:
+            lib.quadrl_policy_act_target.argtypes = [ptr, ptr, ctypes.c_float, ptr]
+            lib.quadrl_policy_act_target.restype = None
+        self.reset(0)
+
+    def reset(self, n: int) -> None:
+        self.n = n
+        self._states = ctypes.create_string_buffer(max(1, n) * self.state_bytes)
+        base = ctypes.addressof(self._states)
+        self._state_ptrs = [base + i * self.state_bytes for i in range(n)]
+        for p in self._state_ptrs:
+            self.lib.quadrl_policy_reset(p)
+
+    def network(self, obs: np.ndarray) -> np.ndarray:
+        """``quadrl_policy_network`` on each row of ``obs`` ``(N, 12)``."""
+        obs = np.ascontiguousarray(obs, dtype=np.float32)
+        out = np.empty((obs.shape[0], ACTION_SIZE), np.float32)
+        o, a = obs.ctypes.data, out.ctypes.data
+        for i in range(obs.shape[0]):
+            self.lib.quadrl_policy_network(o + 4 * OBS_SIZE * i, a + 4 * ACTION_SIZE * i)
+        return out
+
+    def act(self, obs: np.ndarray, target_yaw: np.ndarray | None = None) -> np.ndarray:
+        """One step of every vehicle; ``target_yaw`` ``(N,)`` (rad) for a cascade export."""
+        obs = np.ascontiguousarray(obs, dtype=np.float32)
+        if obs.shape != (self.n, OBS_SIZE):
+            raise ValueError(f"observations of shape {obs.shape} after reset({self.n}); expected ({self.n}, {OBS_SIZE})")
+        out = np.empty((self.n, ACTION_SIZE), np.float32)
+        o, a = obs.ctypes.data, out.ctypes.data
+        if self.has_target and target_yaw is not None:
+            yaw = np.asarray(target_yaw, dtype=np.float32).reshape(self.n)
+            for i, s in enumerate(self._state_ptrs):
+                self.lib.quadrl_policy_act_target(s, o + 4 * OBS_SIZE * i, float(yaw[i]), a + 4 * ACTION_SIZE * i)
+        else:
+            for i, s in enumerate(self._state_ptrs):
+                self.lib.quadrl_policy_act(s, o + 4 * OBS_SIZE * i, a + 4 * ACTION_SIZE * i)
+        return out
+
+
+class CController:
+    """A :class:`~quadrl.controllers.base.Controller` that flies a compiled C export (the whole
+    cascade runs in C: policy, velocity PID and allocation)."""
+
+    def __init__(self, library: str | Path, name: str = "exported (c)"):
+        self.policy = CPolicy(library)
+        self.name = name
+
+    def reset(self, n: int, dt: float) -> None:
+        if self.policy.has_target and not math.isclose(dt, CONTROL_DT_S, rel_tol=1e-12):
+            raise ValueError(f"the C cascade runs its velocity PID at dt = {CONTROL_DT_S} s (40 Hz); got dt = {dt} s "
+                             "(compile with -DQUADRL_POLICY_DT_S=... for another rate)")
+        self.policy.reset(n)
+
+    def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
+        return self.policy.act(check_observations(obs, self.policy.n, self.name), targets.yaw)

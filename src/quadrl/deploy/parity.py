@@ -1,0 +1,91 @@
+"""Inputs to check an export against the PyTorch controller it came from: observations that are
+random, at the edges (zeros, +-1e3, one component at a time), and recorded from real flights of
+the payload course (:func:`record_flights`, through the protocol's own :func:`fly_batch`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from quadrl.controllers.base import Controller, Targets
+from quadrl.deploy.policy import OBS_SIZE
+from quadrl.eval.protocol import EvaluationConfig, fly_batch
+
+EDGE = 1e3
+"""Magnitude of the edge observations (far beyond any flight: the exports must agree there too)."""
+
+
+@dataclass
+class Flights:
+    """What a controller saw and did, step by step, for ``N`` vehicles flown together."""
+
+    obs: np.ndarray
+    """``(T, N, 12)`` float32 observations, as the controller received them."""
+    target_yaw: np.ndarray
+    """``(T, N)`` target yaw (rad)."""
+    actions: np.ndarray
+    """``(T, N, 4)`` the controller's motor actions."""
+    rows: list[dict]
+    """The protocol's per-test rows."""
+
+
+class _Recorder:
+    def __init__(self, inner: Controller):
+        self.inner, self.name = inner, inner.name
+        self.obs, self.yaw, self.actions = [], [], []
+
+    def reset(self, n: int, dt: float) -> None:
+        self.inner.reset(n, dt)
+
+    def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
+        action = self.inner.act(obs, targets)
+        self.obs.append(np.array(obs, dtype=np.float32))
+        self.yaw.append(np.array(targets.yaw, dtype=np.float64))
+        self.actions.append(np.array(action, dtype=np.float32))
+        return action
+
+
+def record_flights(controller: Controller, tests: int = 8, seed: int = 0) -> Flights:
+    """Fly tests ``0 .. tests - 1`` of the payload course (with the paper's disturbances) and
+    record every step (vehicles that ended keep being stepped after their autoreset, as in
+    :func:`fly_batch`)."""
+    recorder = _Recorder(controller)
+    config = EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=seed)
+    rows, _ = fly_batch(recorder, config, 0, tests)
+    return Flights(np.stack(recorder.obs), np.stack(recorder.yaw), np.stack(recorder.actions), rows)
+
+
+def synthetic_observations(n: int, seed: int = 0) -> np.ndarray:
+    """``n`` float32 observations ``(n, 12)``: about 40% in the flight range, 20% wide, 20% uniform
+    in +-1e3, 20% edges (zeros, all +-1e3, one component +-1e3 or +-1 with the rest 0, tiny
+    values, random signs times 1e3)."""
+    rng = np.random.default_rng([seed, 1])
+    scale = np.array([0.5, 0.5, 0.5, np.pi / 2, 0.3, 0.3, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    n_flight, n_wide, n_uniform = int(0.4 * n), int(0.2 * n), int(0.2 * n)
+    edges = [np.zeros((10, OBS_SIZE)), np.full((5, OBS_SIZE), EDGE), np.full((5, OBS_SIZE), -EDGE),
+             np.full((5, OBS_SIZE), 1e-30), np.full((5, OBS_SIZE), -1e-30)]
+    for value in (EDGE, -EDGE, 1.0, -1.0):
+        edges.append(value * np.eye(OBS_SIZE))
+    fixed = np.concatenate(edges)
+    n_signs = n - n_flight - n_wide - n_uniform - len(fixed)
+    if n_signs < 0:
+        raise ValueError(f"n = {n} is too small for the {len(fixed)} fixed edge observations")
+    parts = [
+        rng.normal(0.0, 1.0, (n_flight, OBS_SIZE)) * scale,
+        rng.normal(0.0, 10.0, (n_wide, OBS_SIZE)),
+        rng.uniform(-EDGE, EDGE, (n_uniform, OBS_SIZE)),
+        fixed,
+        EDGE * rng.choice([-1.0, 1.0], (n_signs, OBS_SIZE)) * rng.uniform(0.0, 1.0, (n_signs, 1)),
+    ]
+    return np.concatenate(parts).astype(np.float32)
+
+
+def observation_set(flights: Flights, n: int = 10_000, recorded: int = 4000, seed: int = 0) -> np.ndarray:
+    """``n`` observations: the first ``recorded`` steps of ``flights`` (all vehicles of each
+    step), then :func:`synthetic_observations` for the rest."""
+    flown = flights.obs.reshape(-1, OBS_SIZE)[:recorded]
+    if len(flown) < recorded:
+        raise ValueError(f"the flights recorded {len(flown)} observations; {recorded} were asked for")
+    return np.concatenate([flown, synthetic_observations(n - recorded, seed)])
