@@ -99,9 +99,6 @@ class Task(Protocol):
         """The heaviest each vehicle will be in its episode (kg): what it must be able to hover."""
 
 
-OBS_FLOAT_MAX = float(np.finfo(np.float32).max)
-"""Observations are float32: a true observation beyond its range ends the flight as ``non_finite``."""
-
 CONTROL_HZ_RANGE = (1.0, 1000.0)
 """Control rates an environment accepts (Hz) [chosen]."""
 
@@ -148,9 +145,14 @@ class QuadrotorCore:
         self.sim = Simulator(self.vehicles, 1.0 / config.control_hz)
         self.seeds: list[int | None] = [None] * n
         self.effects: dict[str, Effect] = {}
+        self._command_effects: list[Effect] = []
+        self._physics_effects: list[Effect] = []
+        self._observation_effects: list[Effect] = []
+        self._stepping_effects: list[Effect] = []
         for key, settings in parse_disturbances(config.disturbances, n).items():
             self._add_effect(key, settings)
         self.non_finite = np.zeros(n, dtype=bool)
+        self._any_non_finite = False
         self.target_position = np.zeros((n, 3))
         self.target_yaw = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
@@ -173,6 +175,10 @@ class QuadrotorCore:
                 effect.on_seed(i, seed, stream)
         self.effects[key] = effect
         self.effects = {k: self.effects[k] for k in EFFECTS if k in self.effects}  # the order of application
+        by_stage = {stage: [e for e in self.effects.values() if e.stage == stage] for stage in ("command", "physics", "observation")}
+        self._command_effects, self._physics_effects = by_stage["command"], by_stage["physics"]
+        self._observation_effects = by_stage["observation"]
+        self._stepping_effects = list(self.effects.values())
         return effect
 
     def seed(self, i: int, seed: int | None) -> int:
@@ -236,6 +242,7 @@ class QuadrotorCore:
         self.steps[index] = 0
         self.failure[index] = Failure.NONE
         self.non_finite[index] = False
+        self._any_non_finite = bool(self.non_finite.any())
         self.task.on_reset(self, index)
         for effect in self.effects.values():
             effect.on_reset(self, index)
@@ -246,32 +253,35 @@ class QuadrotorCore:
         """Normalized motor actions ``(N, 4)`` -> rotor speed commands, after the command-stage
         effects (latency, then motor delay). Out-of-range actions are clipped (saturation)."""
         rpm = normalized_to_rpm(action)
-        for effect in self.effects.values():
-            if effect.stage == "command":
-                rpm = effect.command(self, rpm)
+        for effect in self._command_effects:
+            rpm = effect.command(self, rpm)
         return rpm
 
     def step(self, action) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One control step of every vehicle. Returns ``(reward, terminated, truncated)``."""
         action = as_action_batch(action, self.n)
         rpm = self.rpm_from_action(action)
-        for effect in self.effects.values():
-            if effect.stage == "physics":
-                effect.physics(self)
+        for effect in self._physics_effects:
+            effect.physics(self)
         self.sim.step(rpm)
-        for effect in self.effects.values():
+        for effect in self._stepping_effects:
             effect.after_step(self)
         self.steps += 1
         m = self.measurement
         m.update(self.sim.state, self.target_position, self.target_yaw)
 
-        # A state the model cannot integrate any more ends the flight as a failure; without this
-        # check NaN compares false against every bound and such a flight would "succeed".
-        # The float32 observation's range counts: a state too large for it is as lost as NaN.
-        self.non_finite = ~np.isfinite(self.sim.state).all(axis=1) | ~(np.abs(m.obs) < OBS_FLOAT_MAX).all(axis=1)
-        out_of_bounds = (m.max_abs_position > BOX_HALF_WIDTH_M) & ~self.non_finite
-        tilted = (m.tilt_cos < 0.0) & ~self.non_finite
-        crashed = out_of_bounds | tilted | self.non_finite
+        # A state the model cannot integrate any more (NaN, or beyond the float32 observation's
+        # range) ends the flight as a failure; without this check NaN compares false against
+        # every bound and such a flight would "succeed".
+        self.non_finite = ~m.finite
+        self._any_non_finite = bool(self.non_finite.any())
+        out_of_bounds = m.max_abs_position > BOX_HALF_WIDTH_M
+        tilted = m.tilt_cos < 0.0
+        crashed = out_of_bounds | tilted
+        if self._any_non_finite:
+            out_of_bounds &= ~self.non_finite
+            tilted &= ~self.non_finite
+            crashed |= self.non_finite
         w_pos, w_tilt, w_yaw = REWARD_WEIGHTS
         reward = -(w_pos * m.error_norm + w_tilt * m.tilt_norm + w_yaw * m.yaw_error_abs)
         reward[crashed] = CRASH_REWARD
@@ -283,8 +293,9 @@ class QuadrotorCore:
             self.failure[time_up & ~crashed & ~succeeded] = Failure.TIMEOUT
         self.failure[tilted] = Failure.TILT
         self.failure[out_of_bounds] = Failure.OUT_OF_BOUNDS
-        self.failure[self.non_finite] = Failure.NON_FINITE
-        succeeded = succeeded & ~crashed
+        if self._any_non_finite:
+            self.failure[self.non_finite] = Failure.NON_FINITE
+            succeeded = succeeded & ~crashed
         terminated = crashed | succeeded
         truncated = time_up & ~terminated
         if not np.array_equal(targets_before, self.target_position):
@@ -297,10 +308,9 @@ class QuadrotorCore:
         observation, then the observation-stage effects (sensor noise). A vehicle whose state
         stopped being finite (failure ``non_finite``) observes zeros: its episode has ended."""
         obs = self.task.observe(self.measurement.obs.copy())
-        for effect in self.effects.values():
-            if effect.stage == "observation":
-                obs = effect.observe(self, obs)
-        if self.non_finite.any():
+        for effect in self._observation_effects:
+            obs = effect.observe(self, obs)
+        if self._any_non_finite:
             obs[self.non_finite] = 0.0
         return obs.astype(np.float32)
 

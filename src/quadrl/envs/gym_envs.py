@@ -85,11 +85,8 @@ class QuadrotorEnv(gymnasium.Env):
             raise ValueError(f"action must have shape (4,) (normalized motor speeds in [-1, 1]), got {action.shape}")
         reward, terminated, truncated = self.core.step(action[None])
         info = _scalar_info(self.core, 0)
-        info["is_success"] = bool(self._succeeded(terminated[0], truncated[0]))
+        info["is_success"] = bool(self.core.task.succeeded(self.core, terminated, truncated)[0])
         return self.core.observe()[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
-
-    def _succeeded(self, terminated: bool, truncated: bool) -> bool:
-        return bool(self.core.task.succeeded(self.core, np.array([terminated]), np.array([truncated]))[0])
 
 
 class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):

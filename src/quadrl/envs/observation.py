@@ -30,6 +30,8 @@ ATTITUDE = slice(PHI, THETA + 1)
 BODY_VEL = slice(U, W + 1)
 BODY_RATES = slice(P, R + 1)
 OBS_SIZE = 12
+OBS_FLOAT_MAX = float(np.finfo(np.float32).max)
+"""Observations are float32: a value beyond its range is as lost as NaN."""
 OBS_NAMES = ("e_x", "e_y", "e_z", "e_psi", "phi", "theta", "u", "v", "w", "p", "q", "r")
 
 
@@ -40,7 +42,7 @@ def wrap_angle(a):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_abs, tilt_cos, max_abs_pos):
+def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_abs, tilt_cos, max_abs_pos, finite):
     for i in range(state.shape[0]):
         px, py, pz = state[i, 0], state[i, 1], state[i, 2]
         vx, vy, vz = state[i, 3], state[i, 4], state[i, 5]
@@ -81,13 +83,22 @@ def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_ab
         yaw_err_abs[i] = abs(epsi)
         tilt_cos[i] = r22
         max_abs_pos[i] = max(abs(px), abs(py), abs(pz))
+        # Finite, and within float32 (the observation's type): NaN fails every comparison.
+        ok = True
+        for j in range(13):
+            if not abs(state[i, j]) < OBS_FLOAT_MAX:
+                ok = False
+        for j in range(12):
+            if not abs(obs[i, j]) < OBS_FLOAT_MAX:
+                ok = False
+        finite[i] = 1.0 if ok else 0.0
 
 
 class Measurement:
     """The true (noise-free) observation of a batch and the norms derived from it, refreshed in
     place by :meth:`update`. Float64; the environment casts what it returns to float32."""
 
-    __slots__ = ("obs", "error_norm", "tilt_norm", "yaw_error_abs", "tilt_cos", "max_abs_position")
+    __slots__ = ("obs", "error_norm", "tilt_norm", "yaw_error_abs", "tilt_cos", "max_abs_position", "_finite")
 
     def __init__(self, n: int):
         self.obs = np.zeros((n, OBS_SIZE))
@@ -101,10 +112,16 @@ class Measurement:
         """Cosine of the tilt of body z from world z; < 0 past 90 degrees."""
         self.max_abs_position = np.zeros(n)
         """``max(|x|, |y|, |z|)`` (m), for the box bounds."""
+        self._finite = np.ones(n)
+
+    @property
+    def finite(self) -> np.ndarray:
+        """``(N,)`` bool: the state and the observation are finite and within float32's range."""
+        return self._finite > 0.5
 
     def update(self, state: np.ndarray, target_pos: np.ndarray, target_yaw: np.ndarray, index=None) -> None:
         """Recompute from ``state``: every vehicle, or only those at ``index`` (an index array)."""
-        fields = (self.obs, self.error_norm, self.tilt_norm, self.yaw_error_abs, self.tilt_cos, self.max_abs_position)
+        fields = (self.obs, self.error_norm, self.tilt_norm, self.yaw_error_abs, self.tilt_cos, self.max_abs_position, self._finite)
         if index is None:
             _observe(state, target_pos, target_yaw, *fields)
             return

@@ -234,7 +234,8 @@ class TaskSpec:
     modes: dict[str, Mode]
     agile_vehicles: str
     """The agile vehicle set of this task's experiment (SPEC 10)."""
-    summary_metrics: tuple[str, ...] = field(default=())
+    metrics: tuple[str, ...] = field(default=())
+    """The per-test results of SPEC 8 that apply to this task, as the protocol's row fields."""
 
     def mode(self, name: str) -> Mode:
         try:
@@ -268,11 +269,13 @@ TASKS: dict[str, TaskSpec] = {
             "experiment": Mode(40.0, 12.5, "waypoint-experiment", False, "paper 5: 500 steps at 40 Hz"),
         },
         agile_vehicles="agile-waypoint",
+        metrics=("settling_time", "horizontal_error", "vertical_error"),
     ),
     "payload": TaskSpec(
         "payload", "quadrl/PayloadCourse-v0", "Payload pick-up and drop course", PayloadCourseTask,
         modes={"experiment": Mode(40.0, 12.5, "payload-experiment", True, "paper 4.2: 500 steps a leg at 40 Hz")},
         agile_vehicles="agile-payload",
+        metrics=("waypoints_reached", "completion_time"),
     ),
 }
 """Every task by name."""

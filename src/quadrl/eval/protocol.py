@@ -21,7 +21,7 @@ from quadrl.envs.effects import describe, parse_disturbances
 from quadrl.envs.gym_envs import make_vector_env as _make_task_env
 from quadrl.envs.observation import E_POS
 from quadrl.envs.tasks import TASKS as TASK_REGISTRY
-from quadrl.eval.metrics import final_errors, mean_ci95, mean_std, settling_time
+from quadrl.eval.metrics import PRECISE_ERROR_M, final_error, final_errors, mean_ci95, mean_std, settling_time
 from quadrl.sim import state as st
 
 TASKS = tuple(TASK_REGISTRY)
@@ -127,13 +127,18 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     previous_target = np.full((n, 3), np.nan)
     # What each step must keep: the waypoint metrics need speeds and errors, trajectories all
     # four; the payload course's outcome needs none.
-    keep_metrics = config.task == "waypoint" or config.record_trajectories
-    positions, eulers, speeds, errors = [], [], [], []
+    spec = TASK_REGISTRY[config.task]
+    settles = "settling_time" in spec.metrics
+    course = "completion_time" in spec.metrics
+    keep_metrics = settles or config.record_trajectories
+    positions, eulers, speeds, errors, true_errors = [], [], [], [], []
 
     def record(state) -> None:
         if keep_metrics:
             speeds.append(np.linalg.norm(state[:, st.VEL], axis=1))
             errors.append(core.measurement.obs[:, E_POS].copy())
+        if settles:  # the true distance to the target (the measured error carries the sensor noise)
+            true_errors.append(np.linalg.norm(core.target_position - state[:, st.POS], axis=1))
         if config.record_trajectories:
             positions.append(state[:, st.POS].copy())
             eulers.append(st.quaternion_to_euler(state[:, st.QUAT]))
@@ -145,6 +150,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     outcome = {
         "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8), "steps": np.zeros(n, np.int64),
         "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
+        "end_error": np.full(n, np.nan),
     }
     while active.any():
         target = info["target"]
@@ -163,11 +169,12 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         outcome["success"][done] = info["is_success"][done]
         outcome["failure"][done] = info["failure"][done]
         outcome["steps"][done] = core.steps[done]
+        outcome["end_error"][done] = np.linalg.norm(core.target_position[done] - core.sim.state[done][:, st.POS], axis=1)
         if "waypoints_reached" in info:
             outcome["waypoints_reached"][done] = info["waypoints_reached"][done]
             outcome["completion_time"][done] = info["completion_time"][done]
         active &= ~done
-    positions, eulers, speeds, errors = (np.stack(a) if a else None for a in (positions, eulers, speeds, errors))
+    positions, eulers, speeds, errors, true_errors = (np.stack(a) if a else None for a in (positions, eulers, speeds, errors, true_errors))
     rows, trajectories = [], []
     dt = core.dt
     for i in range(n):
@@ -177,12 +184,22 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
             "test": numbers[i], "seed": seeds[i], **vehicles[i], "success": success,
             "failure": Failure(int(outcome["failure"][i])).label or "", "duration": steps * dt,
             "settling_time": math.nan, "horizontal_error": math.nan, "vertical_error": math.nan,
-            "waypoints_reached": int(outcome["waypoints_reached"][i]) if config.task == "payload" else math.nan,
-            "completion_time": float(outcome["completion_time"][i]) if config.task == "payload" else math.nan,
+            "waypoints_reached": int(outcome["waypoints_reached"][i]) if course else math.nan,
+            "completion_time": float(outcome["completion_time"][i]) if course else math.nan,
+            "final_error": math.nan, "precise_success": False,
         }
-        if config.task == "waypoint" and success:
-            row["settling_time"] = settling_time(speeds[: steps + 1, i], dt)
-            row["horizontal_error"], row["vertical_error"] = final_errors(errors[1 : steps + 1, i], dt)
+        if settles:
+            # Mean true distance to the target over the last second (waypoint); precise: within
+            # 0.1 m and settled before the flight's end.
+            row["final_error"] = final_error(true_errors[1 : steps + 1, i], dt)
+            if success:
+                row["settling_time"] = settling_time(speeds[: steps + 1, i], dt)
+                row["horizontal_error"], row["vertical_error"] = final_errors(errors[1 : steps + 1, i], dt)
+                row["precise_success"] = bool(row["final_error"] <= PRECISE_ERROR_M and row["settling_time"] < row["duration"])
+        else:
+            # The course: true distance to the last target (P, for a finished course) at the end.
+            row["final_error"] = float(outcome["end_error"][i])
+            row["precise_success"] = bool(success and row["final_error"] <= PRECISE_ERROR_M)
         rows.append(row)
         if config.record_trajectories:
             trajectories.append({
@@ -192,9 +209,11 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     return rows, trajectories
 
 
-def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig(), *, progress: bool = True) -> EvaluationResult:
+def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig(), *, progress: bool = True,
+             on_tests: Callable[[int], None] | None = None) -> EvaluationResult:
     """Run the protocol: batches of ``config.batch_size`` tests until ``config.successes``
-    successes or ``config.max_tests`` tests."""
+    successes or ``config.max_tests`` tests. ``on_tests(k)`` is told, after each batch, how many
+    of its tests the run keeps (a caller's progress bar)."""
     started = time.perf_counter()
     rows: list[dict] = []
     trajectories: list[dict] = []
@@ -204,6 +223,7 @@ def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig
         while successes < config.successes and len(rows) < config.max_tests:
             n = min(config.batch_size, config.max_tests - len(rows))
             batch_rows, batch_traj = fly_batch(controller, config, len(rows), n)
+            kept = len(rows)
             for k, row in enumerate(batch_rows):
                 rows.append(row)
                 if config.record_trajectories:
@@ -211,6 +231,8 @@ def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig
                 successes += row["success"]
                 if successes >= config.successes:
                     break
+            if on_tests is not None:
+                on_tests(len(rows) - kept)
             bar.n = min(successes, config.successes)
             bar.set_postfix(tests=len(rows), rate=f"{successes / len(rows):.1%}")
             bar.refresh()
@@ -222,6 +244,7 @@ def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig
 def summarize(controller: str, config: EvaluationConfig, rows: list[dict]) -> dict:
     """The summary of SPEC 8 over per-test rows."""
     ok = [r for r in rows if r["success"]]
+    precise = sum(bool(r.get("precise_success", False)) for r in ok)
     tests = len(rows)
     failures = {f.label: sum(r["failure"] == f.label for r in rows) for f in Failure if f is not Failure.NONE}
     settle = mean_std([r["settling_time"] for r in ok])
@@ -240,6 +263,8 @@ def summarize(controller: str, config: EvaluationConfig, rows: list[dict]) -> di
         "tests": tests,
         "successes": len(ok),
         "success_rate": len(ok) / tests if tests else float("nan"),
+        "precise_successes": precise,
+        "precise_success_rate": precise / tests if tests else float("nan"),
         "failures": failures,
         "settling_time_mean": settle[0],
         "settling_time_std": settle[1],

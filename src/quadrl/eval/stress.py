@@ -68,7 +68,7 @@ AXES: dict[str, Axis] = {
              "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),
         Axis("motor_fault", (1.0, 0.8, 0.6, 0.5, 0.4, 0.3), "efficiency of one motor",
              "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}),
-        Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6500.0, 6000.0), "RPM",
+        Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6000.0, 5500.0), "RPM",
              "motor speed cap (paper model 10646)", lambda v: {"rpm_max": v}),
         Axis("inertia_scale", (1.0, 0.5, 0.2, 0.1, 0.05, 0.02), "factor on every inertia term",
              "inertia scaled toward agile vehicles (paper 1)", lambda v: {"inertia_scale": v}),

@@ -11,14 +11,13 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
 from quadrl.envs.core import BOX_HALF_WIDTH_M
-from quadrl.envs.tasks import PayloadCourseTask
+from quadrl.envs.tasks import TASKS, PayloadCourseTask
 from quadrl.eval.maps import success_map
 from quadrl.report.experiments import LABELS, Results
 from quadrl.sim.vehicle import get_distribution
 
 LINEAR_WITHIN = 0.05
 """Symlog plots are linear within +-0.05 (m or rad) [SPEC 8]."""
-VEHICLE_SETS = {"waypoint": "waypoint-experiment", "payload": "payload-experiment"}
 
 
 def _controllers(results: Results, experiment: str, source: dict | None = None) -> list[str]:
@@ -31,7 +30,7 @@ def success_maps(results: Results, experiment: str) -> Figure:
     sweeps (blank outside the vehicle set or where no test falls under the window)."""
     names = _controllers(results, experiment, results.maps)
     task = results.maps[(names[0], experiment)].config.task
-    distribution = get_distribution(VEHICLE_SETS[task])
+    distribution = get_distribution(TASKS[task].mode("experiment").vehicles)
     fig = Figure(figsize=(3.6 * len(names) + 0.8, 3.4), layout="constrained")
     axes = fig.subplots(1, len(names), squeeze=False)[0]
     image = None

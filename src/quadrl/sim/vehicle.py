@@ -259,7 +259,7 @@ class Vehicles:
         """Parameters of vehicle ``i`` as plain floats (for logs and ``reset`` options); an agile
         vehicle adds its motor mass fraction ``f``."""
         out = {"d": float(self.d[i]), "r": float(self.r[i]), "L": float(self.L[i]), "m": float(self.m[i])}
-        if self.agile[i]:
+        if self.motor_mass[i] == self.motor_mass[i]:  # not NaN: an agile vehicle
             out["f"] = float(self.motor_fraction[i])
         return out
 

@@ -1,0 +1,155 @@
+"""quadrl stress (SPEC 10): the files it writes, paired and deterministic counts, resume,
+Wilson intervals, infeasible tests and one-line errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+
+import pytest
+
+from quadrl.cli import main
+from quadrl.eval.stress import AXES, Job, StressConfig, job_path, load_job, parse_levels, rows_from, run_job, thresholds, wilson
+
+COLUMNS = ["controller", "axis", "level", "tests", "successes", "infeasible", "success_rate", "ci_low", "ci_high"]
+
+
+def _read(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("stress")
+    code = main(["stress", "--controllers", "pose-pid", "hover", "--axes", "latency", "rpm_max", "--levels", "latency=0,3",
+                 "--levels", "rpm_max=10646,4000", "--tests", "6", "--out", str(out), "--quiet", "--workers", "2"])
+    assert code == 0
+    return out
+
+
+def test_writes_csv_json_and_png(small_run):
+    rows = _read(small_run / "stress.csv")
+    assert list(rows[0]) == COLUMNS
+    assert len(rows) == 2 * 2 * 2
+    meta = json.loads((small_run / "stress.json").read_text())
+    assert meta["ladders"] == {"latency": [0, 3], "rpm_max": [10646.0, 4000.0]}
+    assert meta["command"].startswith("quadrl stress") and meta["wall_time_s"] > 0 and meta["commit"]
+    assert set(meta["thresholds"]) == {"pose-pid", "hover"}
+    assert (small_run / "stress.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_cap_no_vehicle_can_hover_at_is_all_infeasible(small_run):
+    rows = {(r["controller"], r["axis"], float(r["level"])): r for r in _read(small_run / "stress.csv")}
+    low = rows[("pose-pid", "rpm_max", 4000.0)]
+    assert int(low["infeasible"]) == 6 and low["success_rate"] == "nan"  # out of the rate, not a 0%
+    assert int(rows[("pose-pid", "rpm_max", 10646.0)]["infeasible"]) == 0
+    assert int(rows[("hover", "latency", 0.0)]["successes"]) == 0  # open loop never completes the course
+
+
+def test_counts_are_deterministic_paired_and_batch_independent():
+    job = Job("pose-pid", "latency", (0, 2), 5, "payload-experiment", None, 0)
+    first, again = run_job(job), run_job(job)
+    assert first["counts"] == again["counts"]
+    # Level 0 of the latency axis is the paper's condition: the same tests as plain evaluate.
+    from quadrl import controllers
+    from quadrl.eval.protocol import EvaluationConfig, fly_batch
+
+    rows, _ = fly_batch(controllers.load("pose-pid"), EvaluationConfig(task="payload"), 0, 5)
+    assert first["counts"][0]["successes"] == sum(r["success"] for r in rows)
+
+
+def test_resume_reuses_whole_jobs_and_reruns_damaged_ones(small_run, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(small_run, out)
+    before = _read(out / "stress.csv")
+    victim = out / "jobs" / "pose-pid-latency.json"
+    victim.write_text(victim.read_text()[:40])  # cut mid-file
+    stamp = (out / "jobs" / "hover-rpm_max.json").stat().st_mtime_ns
+    assert main(["stress", "--controllers", "pose-pid", "hover", "--axes", "latency", "rpm_max", "--levels", "latency=0,3",
+                 "--levels", "rpm_max=10646,4000", "--tests", "6", "--out", str(out), "--quiet", "--resume"]) == 0
+    assert _read(out / "stress.csv") == before
+    assert (out / "jobs" / "hover-rpm_max.json").stat().st_mtime_ns == stamp  # reused, not flown again
+    assert json.loads(victim.read_text())["counts"]  # flown again, whole
+
+
+def test_a_job_of_another_protocol_is_not_reused(tmp_path):
+    job = Job("hover", "noise", (0.05,), 2, "payload-experiment", None, 0)
+    record = run_job(job)
+    from quadrl.io import write_json
+
+    write_json(job_path(tmp_path, job), record)
+    assert load_job(job_path(tmp_path, job), job) is not None
+    other = Job("hover", "noise", (0.05,), 2, "payload-experiment", None, 1)
+    assert load_job(job_path(tmp_path, job), other) is None
+
+
+def test_wilson_interval():
+    lo, hi = wilson(50, 100)
+    assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)
+    lo, hi = wilson(0, 20)
+    assert lo == 0.0 and hi == pytest.approx(0.1611, abs=1e-4)
+    assert wilson(0, 0) != wilson(0, 0)  # nan
+
+
+def test_thresholds_find_the_first_levels_below_90_and_50():
+    rec = {"job": {"controller": "c", "axis": "noise", "levels": [0.05, 0.1, 0.2]},
+           "counts": [{"tests": 10, "successes": 10, "infeasible": 0}, {"tests": 10, "successes": 7, "infeasible": 0},
+                      {"tests": 10, "successes": 2, "infeasible": 0}]}
+    assert thresholds(rows_from([rec])) == {"c": {"noise": {"below_90": 0.1, "below_50": 0.2}}}
+
+
+def test_every_axis_starts_at_the_papers_condition():
+    from quadrl.envs.effects import PAPER_DISTURBANCES, parse_disturbances
+    from quadrl.sim.vehicle import MAX_RPM
+
+    neutral = {"payload": 0.3, "noise": PAPER_DISTURBANCES["noise"], "motor_delay": PAPER_DISTURBANCES["motor_delay"],
+               "latency": 0, "wind": 0.0, "gust": 0.0, "motor_fault": 1.0, "rpm_max": MAX_RPM, "inertia_scale": 1.0}
+    for name, axis in AXES.items():
+        assert axis.levels[0] == neutral[name], name
+        for level in axis.levels:
+            parse_disturbances(axis.effects(level), 1)
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--axes", "nosie"], "invalid choice"),
+    (["--levels", "nosie=1,2"], "unknown axis 'nosie'"),
+    (["--levels", "latency="], "empty ladder"),
+    (["--levels", "latency=1.5"], "whole number"),
+    (["--levels", "motor_fault=0,0.5"], r"\(0, 1\]"),
+    (["--levels", "noise=-1"], "noise"),
+    (["--levels", "latency"], "AXIS=v1,v2"),
+    (["--tests", "0"], "--tests"),
+    (["--vehicles", "agile-x"], "invalid choice"),
+    (["--control-hz", "0"], "--control-hz"),
+])
+def test_bad_input_is_one_line(argv, needle, tmp_path, capsys):
+    try:
+        code = main(["stress", "--controllers", "hover", "--tests", "1", "--out", str(tmp_path / "o"), "--quiet", *argv])
+    except SystemExit as stop:  # argparse's own refusals (choices)
+        code = stop.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert re.search(needle, err.strip().splitlines()[-1]), err  # one line says it (argparse prints its usage above)
+
+
+def test_config_refuses_bad_values_in_python():
+    with pytest.raises(ValueError, match="axes is empty"):
+        StressConfig(controllers=("hover",), axes=())
+    with pytest.raises(ValueError, match="empty ladder"):
+        StressConfig(controllers=("hover",), levels={"noise": ()})
+    with pytest.raises(ValueError, match="unknown axis"):
+        parse_levels(["speed=1"])
+
+
+@pytest.mark.slow
+def test_ray_backend_gives_the_local_result(small_run, tmp_path):
+    pytest.importorskip("ray")
+    code = main(["stress", "--controllers", "pose-pid", "hover", "--axes", "latency", "rpm_max", "--levels", "latency=0,3",
+                 "--levels", "rpm_max=10646,4000", "--tests", "6", "--out", str(tmp_path), "--quiet", "--backend", "ray"])
+    assert code == 0
+    assert _read(tmp_path / "stress.csv") == _read(small_run / "stress.csv")
