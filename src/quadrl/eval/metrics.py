@@ -11,6 +11,11 @@ SETTLING_SPEED_M_S = 0.1
 FINAL_WINDOW_S = 1.0
 """Horizontal and vertical errors are averaged over the last second of a flight [chosen, SPEC 8]."""
 
+PRECISE_ERROR_M = 0.1
+"""A *precise* success ends within 0.1 m of its target (waypoint: the last second's mean, and
+settled before the end; course: at the return to P) [chosen: issue 15, stricter than the paper's
+box (waypoint) and 0.15 m reach radius (course)]."""
+
 
 def settling_time(speed: np.ndarray, dt: float) -> float:
     """Time (s) from which ``speed`` (samples at ``0, dt, 2 dt, ...``) stays <= 0.1 m/s to the end;
@@ -30,6 +35,15 @@ def final_errors(position_error: np.ndarray, dt: float) -> tuple[float, float]:
     k = max(1, int(round(FINAL_WINDOW_S / dt)))
     tail = np.asarray(position_error)[-k:]
     return float(np.mean(np.linalg.norm(tail[:, :2], axis=1))), float(np.mean(np.abs(tail[:, 2])))
+
+
+def final_error(distance: np.ndarray, dt: float) -> float:
+    """Mean of the distances to the target ``(T,)`` (m) over the last second; NaN for no samples."""
+    d = np.asarray(distance, dtype=np.float64)
+    if d.size == 0:
+        return float("nan")
+    k = max(1, int(round(FINAL_WINDOW_S / dt)))
+    return float(np.mean(d[-k:]))
 
 
 def mean_ci95(values) -> tuple[float, float]:
