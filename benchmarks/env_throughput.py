@@ -7,7 +7,12 @@ checker wrappers, as a user gets it). Also the payload course with disturbances.
 
     .venv/bin/python benchmarks/env_throughput.py [--n 1024] [--seconds 2]
 
-The last line is ``vector_env_fraction_of_simulator_at_N: X`` (target: >= 0.5).
+With l2f installed (PyPI ``l2f``, the RLtools C++ simulator RAPTOR was trained in; a long C++
+build), also its vectorized step at the same N (100 Hz, float32, OpenMP over the cores), and the
+vehicle-seconds each simulates per second of wall time, side by side.
+
+The last lines are ``vector_env_fraction_of_simulator_at_N: X`` (target: >= 0.5) and, with l2f,
+``vehicle_seconds_per_second_vs_l2f_at_N: X`` (our vector env over l2f; goal >= 1).
 """
 
 from __future__ import annotations
@@ -84,6 +89,42 @@ def main() -> None:
     print(f"| PayloadCourse-v0 vector env with disturbances, N={n} | {payload_rate:,.0f} | {payload_rate * n:,.0f} |")
     print(f"| Waypoint-v0 single env (gymnasium.make) | {single_rate:,.0f} | {single_rate:,.0f} |")
     print(f"vector_env_fraction_of_simulator_at_{n}: {vector_rate / sim_rate:.2f}")
+    l2f = _l2f_rate(n, args.seconds)
+    if l2f is not None:
+        rate, dt = l2f
+        ours = vector_rate * n / 20.0  # Waypoint-v0 training mode: 20 Hz
+        theirs = rate * n * dt
+        print(f"| vehicle-seconds per second: Waypoint-v0 vector env {ours:,.0f}; raw Simulator.step {sim_rate * n / 20.0:,.0f}; "
+              f"l2f vector{n} step {theirs:,.0f} |")
+        print(f"vehicle_seconds_per_second_vs_l2f_at_{n}: {ours / theirs:.2f}")
+
+
+def _l2f_rate(n: int, seconds: float):
+    """Steps/s and dt of l2f's vectorized simulator at ``n`` vehicles, or None without l2f."""
+    try:
+        import l2f
+    except ImportError:
+        print("(l2f not installed: pip install l2f for the side-by-side comparison)")
+        return None
+    vector = getattr(l2f, f"vector{n}", None)
+    if vector is None:
+        print(f"(l2f has no vector{n})")
+        return None
+    device, env, params = l2f.Device(), vector.VectorEnvironment(), vector.VectorParameters()
+    state, next_state, rng = vector.VectorState(), vector.VectorState(), vector.VectorRng()
+    vector.initialize_rng(device, rng, 0)
+    vector.initialize_environment(device, env)
+    vector.sample_initial_parameters(device, env, params, rng)
+    vector.sample_initial_state(device, env, params, state, rng)
+    actions = np.random.default_rng(0).uniform(-0.1, 0.1, (64, n, 4)).astype(np.float32)
+    dts = []
+
+    def step(a):
+        dts.append(vector.step(device, env, params, state, a, next_state, rng))
+        state.assign(next_state)
+
+    rate = _rate(step, actions, seconds)
+    return rate, float(np.mean(dts[-1]))
 
 
 if __name__ == "__main__":
