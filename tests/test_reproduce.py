@@ -9,6 +9,7 @@ import re
 import shutil
 import subprocess
 
+import numpy as np
 import pytest
 
 from quadrl.eval.stress import AXES
@@ -29,6 +30,7 @@ from quadrl.report.figures import wilson_interval
 FIGURES = (
     "success-maps-waypoint.png", "success-maps-payload.png", "waypoint-position.png", "waypoint-attitude.png",
     "training-curves.png", "payload-heatmap-xy.png", "payload-heatmap-xz.png", "fixed-vs-randomized.png", "stress.png",
+    "tuning-curves.png",
 )
 
 
@@ -123,7 +125,8 @@ def test_table_differences_on_hand_made_summaries():
     assert payload["completion time (s)"]["difference"] == "-1.364"
     markdown = tables.markdown(tables.payload_rows(results)).splitlines()
     assert markdown[0] == "| controller | metric | ours | paper | difference |"
-    assert markdown[3].startswith("|  | completion time")  # the controller is named once per group
+    assert markdown[3].startswith("|  | precise success rate")  # the controller is named once per group
+    assert markdown[4].startswith("|  | completion time")
 
 
 def test_wilson_interval_on_hand_made_counts():
@@ -133,12 +136,18 @@ def test_wilson_interval_on_hand_made_counts():
     assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)
 
 
+def _nan_equal(rows: list[dict]) -> list[dict]:
+    """Rows with every NaN as one marker: rows that came back from worker processes hold NaNs
+    that are equal in value but not the same object, and NaN != NaN."""
+    return [{k: ("NaN" if isinstance(v, float) and v != v else v) for k, v in row.items()} for row in rows]
+
+
 def test_same_seed_same_numbers(tmp_path):
     config = ReproduceConfig(controllers=("pose-pid",), successes=3, max_tests=4, map_tests=3, seed=5)
     first = run_experiments(config, tmp_path / "a", progress=False)
     second = run_experiments(config, tmp_path / "b", progress=False)
     for key in first.experiments:
-        assert first.experiments[key].rows == second.experiments[key].rows
+        assert _nan_equal(first.experiments[key].rows) == _nan_equal(second.experiments[key].rows)
     assert (tmp_path / "a/experiments/pose-pid/payload/tests.csv").read_text() == (tmp_path / "b/experiments/pose-pid/payload/tests.csv").read_text()
     other = run_experiments(ReproduceConfig(controllers=("pose-pid",), successes=3, max_tests=4, map_tests=3, seed=6), tmp_path / "c", progress=False)
     assert other.experiments[("pose-pid", "waypoint")].rows[0]["d"] != first.experiments[("pose-pid", "waypoint")].rows[0]["d"]
@@ -254,3 +263,110 @@ def test_resume_reuses_finished_experiments_and_redoes_changed_ones(tmp_path):
     changed = ReproduceConfig(controllers=("pose-pid",), successes=2, max_tests=3, map_tests=3, pose_gains="paper-pose")
     run_experiments(changed, tmp_path, progress=False, resume=True)
     assert marker.stat().st_mtime_ns != before
+
+
+def test_precise_success_stands_beside_the_papers(tiny_report):
+    """A precise success is a success that ends within 0.1 m (and, waypoint, settled): its rows
+    exist for every controller, and never exceed the paper's success."""
+    for table, experiments in (("waypoint", ("waypoint",)), ("payload", ("payload",))):
+        with open(tiny_report / "tables" / f"{table}.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        by_key = {(r["controller"], r["metric"].split(" (")[0]): r for r in rows}
+        for controller in CONTROLLERS:
+            label = tables.LABELS[controller]
+            precise = float(by_key[(label, "precise success rate")]["ours_value"])
+            assert 0.0 <= precise <= float(by_key[(label, "success rate")]["ours_value"])
+            assert by_key[(label, "precise success rate")]["paper"] == "-"
+            for experiment in experiments:
+                folder = tiny_report / "experiments" / controller / experiment
+                summary = json.loads((folder / "summary.json").read_text())
+                with open(folder / "tests.csv", newline="") as f:
+                    tests = list(csv.DictReader(f))
+                assert summary["precise_successes"] == sum(t["precise_success"] == "True" for t in tests) <= summary["successes"]
+                for t in tests:
+                    if t["precise_success"] == "True":
+                        assert t["success"] == "True" and float(t["final_error"]) <= 0.1
+                        if experiment == "waypoint":
+                            assert float(t["settling_time"]) < float(t["duration"])
+
+
+def test_report_mends_what_a_researcher_asked_for(tiny_report):
+    report = (tiny_report / "report.md").read_text()
+    headings = re.findall(r"^## (.+)$", report, flags=re.M)
+    for heading in ("Beyond the paper: waypoint experiment with disturbances", "Beyond the paper: payload course without disturbances",
+                    "Training runs", "PID gains"):
+        assert heading in headings
+    assert "Beyond the paper's tables" not in headings  # no two experiments stacked under one heading
+    disturbed = report.split("## Beyond the paper: waypoint experiment with disturbances")[1].split("\n## ")[0]
+    assert "never settle" in disturbed and "12.5 s" in disturbed
+    waypoint = report.split("## Waypoint experiment")[1].split("\n## ")[0]
+    assert "still swinging" in waypoint and "precise success rate" in waypoint
+    training = report.split("## Training\n")[1].split("\n## ")[0]
+    assert "random warm-up" in training and "5000 environment steps" in training
+    gains = report.split("## PID gains")[1].split("\n## ")[0]
+    assert "| kp_xy | 0.8814 | 0.52 |" in gains and "figures/tuning-curves.png" in gains
+    runs = report.split("## Training runs")[1].split("\n## ")[0]
+    assert runs.count("| yes |") == 3  # one selected run per shipped learned controller
+
+
+def _flight(test: int, success: bool, x: float, steps: int = 40) -> dict:
+    position = np.zeros((steps, 3))
+    position[:, 0] = x
+    return {"test": test, "success": success, "dt": 0.025, "position": position, "euler": np.zeros((steps, 3)), "error": position.copy()}
+
+
+def test_heatmaps_draw_successful_flights_and_failures_apart():
+    from quadrl.report import figures
+
+    flights = [_flight(0, True, -0.8), _flight(1, False, 1.5), _flight(2, True, -0.8, steps=20)]
+    results = Results(experiments={("pose-pid", "payload"): EvaluationResult("pose-pid", EvaluationConfig(task="payload"), [], {}, flights)})
+    data = figures.heatmap_data(results, "xy")["pose-pid"]
+    assert data["succeeded"].sum() == pytest.approx(60 * 0.025) and data["failed"].sum() == pytest.approx(40 * 0.025)
+    x_centres = (figures.HEATMAP_EDGES[:-1] + figures.HEATMAP_EDGES[1:]) / 2
+    assert x_centres[data["succeeded"].sum(axis=0) > 0].max() < 0  # nothing of the failure at x = 1.5 m
+    assert x_centres[data["failed"].sum(axis=0) > 0].min() > 1.0
+    fig = figures.payload_heatmaps(results, "xy")
+    titles = [ax.get_title() for ax in fig.axes]
+    assert "pose PID: 2 successful" in titles and "pose PID: 1 failed" in titles
+
+
+def test_figures_carry_the_band_labels_and_the_papers_result():
+    from quadrl.report import figures, paper
+    from quadrl.report.reproduce import read_training_runs, shipped_training_files
+
+    flights = [_flight(0, True, 0.3)]
+    results = Results(experiments={("pose-pid", "waypoint"): EvaluationResult("pose-pid", EvaluationConfig(), [], {}, flights)})
+    for fig in (figures.waypoint_position(results), figures.waypoint_attitude(results)):
+        for ax in fig.axes:
+            bands = sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_linestyle() == "--")
+            assert bands == [-figures.LINEAR_WITHIN, figures.LINEAR_WITHIN]
+    results = Results(experiments={(c, e): _fake_result(c, "payload", s, 100) for c, e, s in (
+        ("fixed", "payload", 80), ("fixed", "payload-undisturbed", 95), ("fully-learned", "payload", 90),
+        ("fully-learned", "payload-undisturbed", 97))})
+    fig = figures.fixed_vs_randomized(results, ("payload", "payload-undisturbed"))
+    ours, theirs = fig.axes[0], fig.axes[1]
+    assert ours.get_ylim()[0] > 0.5  # zoomed to where the rates differ
+    assert ours.get_legend() is not None and ours.get_legend().get_bbox_to_anchor().x0 >= ours.bbox.x1 - 1  # outside the bars
+    heights = [round(bar.get_height(), 3) for bar in theirs.patches]
+    runs = paper.FIXED_VEHICLE_RUNS
+    assert heights == [runs["complete_disturbed"] / runs["runs"], runs["complete_undisturbed"] / runs["runs"], 0.8, 0.95]
+    curves = {"fully-learned": read_training_runs(shipped_training_files("fully-learned"))}
+    fig = figures.training_curves(curves)
+    assert all(ax.get_ylabel() and ax.get_xlabel() == "episode" for ax in fig.axes)
+    warmup = figures.warmup_episode(curves["fully-learned"])
+    assert warmup is not None and all(float(r["gradient_steps"]) == 0 for run in curves["fully-learned"] for r in run
+                                      if float(r["episode"]) < warmup)
+
+
+def test_parallel_run_writes_the_serial_runs_files(tmp_path):
+    config = ReproduceConfig(controllers=("pose-pid",), successes=2, max_tests=3, map_tests=3, batch_size=2)
+    run_experiments(config, tmp_path / "serial", progress=False, workers=1)
+    run_experiments(config, tmp_path / "parallel", progress=False, workers=2)
+    files = sorted(p.relative_to(tmp_path / "serial") for p in (tmp_path / "serial").rglob("*") if p.is_file())
+    assert len(files) == 6 * 2 + 2  # tests.csv and summary.json per job, trajectories for two experiments
+    for name in files:
+        a, b = (tmp_path / "serial" / name).read_bytes(), (tmp_path / "parallel" / name).read_bytes()
+        if name.name == "summary.json":  # its wall time differs; nothing else may
+            a, b = (json.loads(x) for x in (a, b))
+            a.pop("wall_time_s"), b.pop("wall_time_s")
+        assert a == b, name

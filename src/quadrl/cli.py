@@ -7,6 +7,7 @@ is instant; every option's value is checked (:mod:`quadrl.cli_checks`) before a 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -54,7 +55,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         batch_size=args.batch_size, seed=args.seed, vehicles=args.vehicles, record_trajectories=args.trajectories,
         control_hz=args.control_hz,
     )
-    controller = controllers.load(args.controller)
+    controller = getattr(args, "loaded_controller", None) or controllers.load(args.controller)
     result = evaluate(controller, config, progress=not args.quiet)
     write_csv(out / "tests.csv", result.rows)
     write_json(out / "summary.json", result.summary)
@@ -66,6 +67,31 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     print(_summary_table(result.summary))
     print(f"wrote {out}/tests.csv and {out}/summary.json")
     return 0
+
+
+POLICY_HELP = ("a policy file of `quadrl train` (policy.safetensors) for a learned controller (fully-learned, fixed, "
+               "cascade); refused for the others (default: the controller's shipped policy)")
+GAINS_HELP = ("a gains file of `quadrl tune` or a shipped name (paper-pose, ...) for pose-pid or velocity-pid, or for "
+              "the cascade's velocity PID (instead of the gains its policy was trained with); refused for the others "
+              "(default: the shipped tuned gains)")
+
+
+def validate_controller_files(args: argparse.Namespace) -> None:
+    """--policy and --gains: refused where the controller has no such file, and the files
+    loaded now, so that a missing, empty or foreign one fails in one line before any work."""
+    args.loaded_controller = None
+    if args.policy is None and args.gains is None:
+        return
+    from quadrl.eval.stress import load_controller
+
+    args.loaded_controller = load_controller(args.controller, args.policy, args.gains)
+
+
+def _input_path(option: str, value):
+    """A file path given on the command line: not empty (the loaders judge the file)."""
+    if not str(value).strip():
+        raise checks.OptionError(f"{option} = {str(value)!r} is empty; give a file")
+    return str(value)
 
 
 def _disturbances(args: argparse.Namespace):
@@ -86,7 +112,7 @@ def cmd_stress(args: argparse.Namespace) -> int:
     config = StressConfig(
         controllers=tuple(args.controllers or ()), axes=tuple(args.axes or names.STRESS_AXES),
         levels=parse_levels(args.levels), tests=args.tests, vehicles=args.vehicles, control_hz=args.control_hz,
-        seed=args.seed,
+        seed=args.seed, policy=args.policy, gains=args.gains,
     )
     if args.backend == "ray":
         _require_ray("--backend ray")
@@ -102,6 +128,18 @@ def cmd_stress(args: argparse.Namespace) -> int:
             print(f"{LABELS.get(controller, controller):18s} {axis:14s} " + "  ".join(cells))
     print(f"wrote {args.out}/stress.csv, stress.json and stress.png in {meta['wall_time_s'] / 60:.1f} min")
     return 0
+
+
+def validate_stress(args: argparse.Namespace) -> None:
+    """--policy and --gains: each must fit exactly one of the flown controllers, whose file is
+    loaded now (one line for a missing, empty or foreign file, before any work)."""
+    if args.policy is None and args.gains is None:
+        return
+    from quadrl.eval.stress import StressConfig, load_controller
+
+    files = StressConfig(controllers=tuple(args.controllers or ()), policy=args.policy, gains=args.gains).file_targets()
+    for controller, given in files.items():
+        load_controller(controller, given.get("policy"), given.get("gains"))
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -124,7 +162,16 @@ def cmd_tune(args: argparse.Namespace) -> int:
     return 0
 
 
+TRAIN_OMP_WAIT_POLICY = "PASSIVE"
+"""OpenMP's wait policy for ``quadrl train`` (``OMP_WAIT_POLICY``, set before torch loads; a
+value the user set wins) [chosen: measured with a 400-300 gradient step at 2 threads on the
+2-core machine while 6 other processes ran: 1621 ms with the default spinning waits, 104 ms
+passive; 1 thread: 129 ms. A spinning thread holds a core its partner needs whenever the
+cores are shared, a test suite or a second run beside it]."""
+
+
 def validate_train(args: argparse.Namespace) -> None:
+    os.environ.setdefault("OMP_WAIT_POLICY", TRAIN_OMP_WAIT_POLICY)  # before anything below imports torch
     if args.velocity_gains is not None and args.controller != "cascade":
         raise ValueError(f"velocity_gains (--velocity-gains) is for the cascade only, not controller = {args.controller!r}")
     if args.backend == "ray":
@@ -133,6 +180,13 @@ def validate_train(args: argparse.Namespace) -> None:
         from quadrl.controllers.pose_pid import VelocityPID
 
         VelocityPID(args.velocity_gains)  # a missing or bad gains file fails here, not after the first episodes
+    if args.device == "cuda":
+        from quadrl.rl.sac import resolve_device
+
+        try:
+            resolve_device("cuda")
+        except ValueError as err:
+            raise ValueError(f"--device cuda: {str(err).split(': ', 1)[1]}") from None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -146,7 +200,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed,
                          velocity_gains=args.velocity_gains)
     if args.runs == 1 and args.backend == "local":
-        state = train(config, out, resume=args.resume, progress=not args.quiet)
+        state = train(config, out, resume=args.resume, progress=not args.quiet, device=args.device)
         last = state.metrics[-1] if state.metrics else {}
         print(f"{args.controller} ({args.preset}): {state.episodes} episodes, {state.env_steps} steps, "
               f"{state.gradient_steps} gradient steps, {state.wall_time_s / 60:.1f} min; "
@@ -155,7 +209,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         print(f"wrote {out}/{POLICY}, metrics.csv, {CHECKPOINT}")
         return 0
-    policies = run_all(config, args.runs, out, backend=args.backend, resume=args.resume)
+    policies = run_all(config, args.runs, out, backend=args.backend, resume=args.resume, device=args.device)
     summary = select_best(args.controller, policies, out=out)
     print(f"selected run {summary['selected']} (payload success {summary['selection_success_rate'][summary['selected']]:.1%} "
           f"on the selection set, {summary['report_success_rate']:.1%} on the report set); wrote {out}/selection.json")
@@ -217,7 +271,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from quadrl import controllers
     from quadrl.render import render_flight, write_gif
 
-    controller = controllers.load(args.controller)
+    controller = getattr(args, "loaded_controller", None) or controllers.load(args.controller)
     frames, row = render_flight(controller, args.task, seed=args.seed, fps=args.fps, disturbances=args.disturbances,
                                 size_px=args.size)
     write_gif(args.out, frames, args.fps)
@@ -282,11 +336,13 @@ def build_parser() -> argparse.ArgumentParser:
          help="add a SPEC 10 effect, repeatable: noise=0.1, motor_delay=0.7, latency=2, wind=0.1 (steady, drawn "
               "direction), wind.gust=0.05, wind.mean=[0.1,0,0], motor_fault=0.7, motor_fault.motor=2, rpm_max=8000, "
               "inertia_scale=0.5, payload=0.6; on top of the paper's pair when disturbances are on")
+    _arg(ev, "--policy", default=None, metavar="PATH", check=_input_path, help=POLICY_HELP)
+    _arg(ev, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
     _arg(ev, "--trajectories", action="store_true", help="also write every flight's trajectory (trajectories.npz)")
     _arg(ev, "--out", default=None, check=checks.output_dir,
          help="output folder, created if missing (default results/evaluate/CONTROLLER-TASK[-disturbed])")
     _arg(ev, "--quiet", action="store_true", help="no progress bar")
-    ev.set_defaults(func=cmd_evaluate)
+    ev.set_defaults(func=cmd_evaluate, validate=validate_controller_files)
 
     tu = sub.add_parser("tune", help="tune PID gains with CMA-ES as the paper does (SPEC 6)",
                         description="Tune a PID's 12 gains (and the pose PID's trajectory) with CMA-ES on the paper's "
@@ -319,6 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(tr, "--seed", type=int, default=0, check=seed,
          help=f"seed of run 0 (run K uses SEED + K), 0 to {checks.SEED_MAX} (default %(default)s)")
     _arg(tr, "--backend", default="local", choices=names.BACKENDS, help="local processes or Ray tasks (default %(default)s)")
+    _arg(tr, "--device", default=None, choices=("cpu", "cuda"),
+         help="where the networks learn (default: cuda when torch sees a GPU, else cpu); the simulator runs on the CPU")
     _arg(tr, "--velocity-gains", default=None,
          help="cascade only: the velocity PID's gains, a file or a shipped name (default: the shipped tuned-velocity)")
     _arg(tr, "--resume", action="store_true", help="continue from the checkpoint(s) in --out")
@@ -370,8 +428,10 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(rd, "--fps", type=float, default=10.0, check=checks.fps,
          help=f"frames per second of flight time, {checks.FPS_MIN:g} to {names.CONTROL_HZ} (default %(default)g)")
     _arg(rd, "--size", type=int, default=480, check=checks.integer(64, 2048), help="frame size in pixels, 64 to 2048 (default %(default)s)")
+    _arg(rd, "--policy", default=None, metavar="PATH", check=_input_path, help=POLICY_HELP)
+    _arg(rd, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
     _arg(rd, "--out", default="flight.gif", check=checks.output_file, help="GIF to write, its folder created if missing (default %(default)s)")
-    rd.set_defaults(func=cmd_render)
+    rd.set_defaults(func=cmd_render, validate=validate_controller_files)
 
     sr = sub.add_parser("stress", help="robustness suite: success against severity of each disturbance (SPEC 10)",
                         description="Fly the payload course with the paper's disturbances plus one effect at a time, "
@@ -389,13 +449,19 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(sr, "--control-hz", type=float, default=None, check=checks.control_hz,
          help="control rate in Hz, 1 to 1000 (default: the vehicle set's, 40 for the paper's)")
     _arg(sr, "--seed", type=int, default=0, check=seed, help="seed of the tests (default %(default)s)")
+    _arg(sr, "--policy", default=None, metavar="PATH", check=_input_path,
+         help="a policy file of `quadrl train` for the one learned controller among --controllers (refused when "
+              "they hold none or several; default: the shipped policies)")
+    _arg(sr, "--gains", default=None, metavar="PATH", check=_input_path,
+         help="a gains file or shipped name for the one controller among --controllers with PID gains: pose-pid, "
+              "velocity-pid, or the cascade's velocity PID (refused when they hold none or several; default: the shipped gains)")
     _arg(sr, "--out", default="results/stress", check=checks.output_dir, help="output folder (default %(default)s)")
     _arg(sr, "--backend", default="local", choices=names.BACKENDS, help="local processes or Ray tasks (default %(default)s)")
     _arg(sr, "--workers", type=int, default=None, check=checks.integer(1, 64),
          help="local worker processes (default: one per core)")
     _arg(sr, "--resume", action="store_true", help="reuse the jobs a previous run with the same protocol finished")
     _arg(sr, "--quiet", action="store_true", help="no progress bar")
-    sr.set_defaults(func=cmd_stress)
+    sr.set_defaults(func=cmd_stress, validate=validate_stress)
 
     from quadrl import deploy
 

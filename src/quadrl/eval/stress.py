@@ -132,6 +132,12 @@ class StressConfig:
     control_hz: float | None = None
     """None: the vehicle set's rate (agile: 100 Hz) or the course's 40 Hz."""
     seed: int = 0
+    policy: str | None = None
+    """A policy file (``quadrl train``) for the one learned controller among ``controllers``
+    (:data:`POLICY_CONTROLLERS`); None: the shipped policies."""
+    gains: str | None = None
+    """A gains file or shipped name for the one controller among ``controllers`` that has PID
+    gains (:data:`GAINS_CONTROLLERS`; the cascade's are its velocity PID's); None: shipped."""
 
     def __post_init__(self):
         if not self.axes:
@@ -157,12 +163,46 @@ class StressConfig:
         from quadrl.envs.tasks import TASKS
 
         TASKS["payload"].setup("experiment", self.vehicles, True, self.control_hz)  # checks the rate
+        self.file_targets()  # an option that fits no controller, or several, is refused here
+
+    def file_targets(self) -> dict[str, dict[str, str]]:
+        """``{controller: {"policy"|"gains": file}}``: which flown controller each given file
+        replaces. ``ValueError`` (one line) where ``policy`` or ``gains`` fits none of
+        :meth:`names` or more than one."""
+        out: dict[str, dict[str, str]] = {}
+        for option, value, fits in (("policy", self.policy, POLICY_CONTROLLERS), ("gains", self.gains, GAINS_CONTROLLERS)):
+            if value is None:
+                continue
+            targets = [c for c in self.names() if c in fits]
+            if len(targets) != 1:
+                flown = ", ".join(self.names())
+                raise ValueError(f"--{option} replaces the {option} of exactly one flown controller of {', '.join(fits)}; "
+                                 f"the controllers flown ({flown}) have {len(targets)}: choose one with --controllers")
+            out.setdefault(targets[0], {})[option] = str(value)
+        return out
 
     def ladder(self, axis: str) -> tuple[float, ...]:
         return tuple(self.levels.get(axis, AXES[axis].levels))
 
     def names(self) -> tuple[str, ...]:
         return self.controllers or default_controllers()
+
+
+POLICY_CONTROLLERS = ("fully-learned", "fixed", "cascade")
+"""Controllers ``StressConfig.policy`` (``--policy``) can replace the shipped policy of."""
+GAINS_CONTROLLERS = ("pose-pid", "velocity-pid", "cascade")
+"""Controllers ``StressConfig.gains`` (``--gains``) can replace the gains of: the PIDs' own, the
+cascade's velocity PID's (instead of the gains its policy was trained with)."""
+
+
+def _file_digest(value: str | None) -> str | None:
+    """SHA-256 of a file's bytes; a shipped name (no such file) stands for itself."""
+    if value is None:
+        return None
+    path = Path(value)
+    if not path.is_file():
+        return f"name:{value}"
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -174,11 +214,25 @@ class Job:
     vehicles: str
     control_hz: float | None
     seed: int
+    policy: str | None = None
+    """The controller's policy file; None: the shipped one."""
+    gains: str | None = None
+    """The controller's (the cascade's velocity PID's) gains file or name; None: shipped."""
+
+    def identity(self) -> dict:
+        """The job as its file records it: every field, ``policy`` and ``gains`` only when given
+        (so the files of shipped controllers stay those of before these options)."""
+        return {k: v for k, v in asdict(self).items() if not (k in ("policy", "gains") and v is None)}
 
     @property
     def key(self) -> str:
-        """What makes a job's file valid for this protocol (its content, not its name)."""
-        return hashlib.sha256(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        """What makes a job's file valid for this protocol (its content, not its name): the
+        fields and the bytes of a policy or gains file (edited in place, it no longer fits)."""
+        identity = self.identity()
+        for k in ("policy", "gains"):
+            if k in identity:
+                identity[f"{k}_sha256"] = _file_digest(identity[k])
+        return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
 
     @property
     def flights(self) -> int:
@@ -186,8 +240,44 @@ class Job:
 
 
 def jobs_for(config: StressConfig) -> list[Job]:
-    return [Job(c, a, config.ladder(a), config.tests, config.vehicles, config.control_hz, config.seed)
+    files = config.file_targets()
+    return [Job(c, a, config.ladder(a), config.tests, config.vehicles, config.control_hz, config.seed,
+                files.get(c, {}).get("policy"), files.get(c, {}).get("gains"))
             for c in config.names() for a in config.axes]
+
+
+def load_controller(name: str, policy: str | None = None, gains: str | None = None):
+    """``controllers.load(name)`` with a policy file (learned controllers) and gains (the PIDs;
+    for the cascade, its velocity PID's, replacing the gains its policy was trained with).
+    ``ValueError`` (one line) for a file the loaders refuse or an option the controller lacks."""
+    from quadrl import controllers
+
+    if policy is not None and name not in POLICY_CONTROLLERS:
+        raise ValueError(f"--policy is for the learned controllers ({', '.join(POLICY_CONTROLLERS)}), not {name!r}"
+                         + ("; a PID takes --gains" if name in GAINS_CONTROLLERS else ""))
+    if gains is not None and name not in GAINS_CONTROLLERS:
+        raise ValueError(f"--gains is for the PIDs and the cascade's velocity PID ({', '.join(GAINS_CONTROLLERS)}), not {name!r}"
+                         + ("; a learned controller takes --policy" if name in POLICY_CONTROLLERS else ""))
+    if policy is not None:
+        try:
+            controller = controllers.load(name, policy=policy)
+        except ValueError as err:
+            raise ValueError(f"--policy: {err}") from None
+    elif name != "cascade" and gains is not None:
+        try:
+            return controllers.load(name, gains=gains)
+        except ValueError as err:
+            raise ValueError(f"--gains: {err}") from None
+    else:
+        controller = controllers.load(name)
+    if gains is not None:  # the cascade: its velocity PID flies these gains
+        from quadrl.controllers.pose_pid import VelocityPID
+
+        try:
+            controller.pid = VelocityPID(gains)
+        except ValueError as err:
+            raise ValueError(f"--gains: {err}") from None
+    return controller
 
 
 def wilson(successes: int, n: int, z: float = WILSON_Z) -> tuple[float, float]:
@@ -214,7 +304,8 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> dict:
     from quadrl.eval.protocol import EvaluationConfig, fly_batch
 
     axis = AXES[job.axis]
-    controller = controllers.load(job.controller)
+    controller = (load_controller(job.controller, job.policy, job.gains) if job.policy is not None or job.gains is not None
+                  else controllers.load(job.controller))
     config = EvaluationConfig(task="payload", disturbances=axis.effects(job.levels[0]), seed=job.seed,
                               vehicles=job.vehicles, control_hz=job.control_hz)
     levels = np.asarray(job.levels, dtype=np.float64)
@@ -242,7 +333,7 @@ def run_job(job: Job, progress: Callable[[int], None] | None = None) -> dict:
                 c["infeasible_successes"] += bool(row["success"])
             else:
                 c["successes"] += bool(row["success"])
-    return {"job": asdict(job), "key": job.key, "wall_time_s": time.perf_counter() - started,
+    return {"job": job.identity(), "key": job.key, "wall_time_s": time.perf_counter() - started,
             "counts": [counts[i] for i in range(len(levels))]}
 
 
@@ -256,7 +347,7 @@ def load_job(path: Path, job: Job) -> dict | None:
         record = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(record, dict) or record.get("key") != job.key or record.get("job") != json.loads(json.dumps(asdict(job))):
+    if not isinstance(record, dict) or record.get("key") != job.key or record.get("job") != json.loads(json.dumps(job.identity())):
         return None
     counts = record.get("counts")
     if not isinstance(counts, list) or len(counts) != len(job.levels):
@@ -445,4 +536,4 @@ def stress(config: StressConfig, out: str | Path, *, backend: str = "local", wor
     return meta
 
 
-__all__ = ["AXES", "EFFECTS", "StressConfig", "parse_levels", "stress", "wilson"]
+__all__ = ["AXES", "EFFECTS", "GAINS_CONTROLLERS", "POLICY_CONTROLLERS", "StressConfig", "load_controller", "parse_levels", "stress", "wilson"]

@@ -170,6 +170,8 @@ def _load(folder: Path, controller: str, evaluation: EvaluationConfig, expected_
         return None
     if summary.get("config") != json.loads(json.dumps(config_record(evaluation))) or summary.get("fingerprint") != expected_fingerprint:
         return None
+    if "precise_successes" not in summary:  # written before the precise success existed: fly it again
+        return None
     with open(folder / "tests.csv", newline="") as f:
         rows = [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
     trajectories = []
@@ -237,35 +239,120 @@ def damaged_job(folder: Path) -> str | None:
     return None
 
 
-def run_experiments(config: ReproduceConfig, out, *, progress: bool = True, resume: bool = False) -> Results:
+def _fly_job(config: ReproduceConfig, controller_name: str, experiment: Experiment, is_map: bool, folder: Path,
+             fingerprint_: str, loaded: dict, on_tests=None) -> EvaluationResult:
+    """Fly one job and write its files (``loaded``: the controllers this process has made)."""
+    evaluation = (_map_config if is_map else _experiment_config)(config, experiment)
+    if controller_name not in loaded:
+        loaded[controller_name] = config.load(controller_name)
+    result = evaluate(loaded[controller_name], evaluation, progress=False, on_tests=on_tests)
+    result.summary.update(experiment=experiment.name, fingerprint=fingerprint_)
+    _save(folder, result)
+    return result
+
+
+_worker_queue = None
+_worker_controllers: dict = {}
+
+
+def _init_worker(queue) -> None:
+    # One core each: the workers together never ask for more cores than there are.
+    global _worker_queue
+    _worker_queue = queue
+    import torch
+
+    from quadrl.parallel import set_sim_threads
+
+    torch.set_num_threads(1)
+    set_sim_threads(1)
+
+
+def _worker_job(index: int, config: ReproduceConfig, controller_name: str, experiment: Experiment, is_map: bool,
+                folder: str, fingerprint_: str) -> EvaluationResult:
+    queue = _worker_queue
+    tell = None if queue is None else (lambda k: queue.put((index, k)))
+    return _fly_job(config, controller_name, experiment, is_map, Path(folder), fingerprint_, _worker_controllers, tell)
+
+
+def run_experiments(config: ReproduceConfig, out, *, progress: bool = True, resume: bool = False,
+                    workers: int | None = None) -> Results:
     """Fly every job, writing ``out/experiments/CONTROLLER/EXPERIMENT/{tests.csv,summary.json}``
     (and ``trajectories.npz`` where recorded) and ``out/experiments/CONTROLLER/map-EXPERIMENT/...``
     as each finishes. ``resume`` reuses the jobs already done with the same protocol and the
-    same policy or gains file, so an interrupted run picks up where it stopped."""
+    same policy or gains file, so an interrupted run picks up where it stopped.
+
+    Jobs fly in ``workers`` processes (default: one per core, one thread each); every job is
+    seeded alone, so the files are the same whatever the number of workers."""
+    import multiprocessing
+    import queue as queue_module
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from quadrl.parallel import available_cores
+
     out = Path(out)
     by_name = {e.name: e for e in EXPERIMENTS}
     jobs = [(c, e, False) for c in config.controllers for e in EXPERIMENTS]
     jobs += [(c, by_name[name], True) for c in config.controllers for name in MAP_EXPERIMENTS]
-    results = Results()
-    loaded = {}
     prints = {name: fingerprint(config, name) for name in config.controllers}
-    # The bar counts tests, so its time estimate weighs a 1000-test map sweep as such. An
-    # experiment's count is known only when it ends: it starts as its target of successes.
-    bar = tqdm(total=0, desc="reproduce", unit="test", disable=not progress)
     evaluations = [(_map_config if is_map else _experiment_config)(config, experiment) for _, experiment, is_map in jobs]
-    bar.total = sum(e.successes for e in evaluations)  # a sweep's target of successes is its test count
-    for (controller_name, experiment, is_map), evaluation in zip(jobs, evaluations):
-        label = f"{controller_name} {'map ' if is_map else ''}{experiment.name}"
-        bar.set_postfix_str(label)
-        folder = out / "experiments" / controller_name / (f"map-{experiment.name}" if is_map else experiment.name)
-        result = _load(folder, controller_name, evaluation, prints[controller_name]) if resume else None
-        if result is None:
-            controller = loaded.setdefault(controller_name, config.load(controller_name))
-            result = evaluate(controller, evaluation, progress=False)
-            result.summary.update(experiment=experiment.name, fingerprint=prints[controller_name])
-            _save(folder, result)
-        (results.maps if is_map else results.experiments)[(controller_name, experiment.name)] = result
-        bar.total += result.summary["tests"] - evaluation.successes
-        bar.update(result.summary["tests"])
+    folders = [out / "experiments" / c / (f"map-{e.name}" if is_map else e.name) for c, e, is_map in jobs]
+    # The bar counts tests, its total known up front: each experiment counts as its cap of
+    # tests (a sweep flies exactly its count), and the bar jumps over what an experiment that
+    # reached its successes early did not fly. Tests are counted as each batch ends.
+    bar = tqdm(total=sum(e.max_tests for e in evaluations), desc="reproduce", unit="test", disable=not progress, smoothing=0.05)
+    done: dict[int, EvaluationResult] = {}
+    for i, (controller_name, _, _) in enumerate(jobs):
+        result = _load(folders[i], controller_name, evaluations[i], prints[controller_name]) if resume else None
+        if result is not None:
+            done[i] = result
+            bar.update(evaluations[i].max_tests)
+    todo = [i for i in range(len(jobs)) if i not in done]
+    # Longest first (the sweeps, then the capped experiments), so no worker is left with a
+    # long job at the end.
+    todo.sort(key=lambda i: -evaluations[i].max_tests)
+    n_workers = min(workers or available_cores(), len(todo))
+    counted = {i: 0 for i in todo}
+
+    def finished(i: int, result: EvaluationResult) -> None:
+        done[i] = result
+        bar.update(evaluations[i].max_tests - counted[i])  # what it did not fly, and what the queue has not told yet
+        counted[i] = evaluations[i].max_tests
+
+    if n_workers <= 1:
+        loaded: dict = {}
+        for i in todo:
+            controller_name, experiment, is_map = jobs[i]
+            bar.set_postfix_str(f"{controller_name} {'map ' if is_map else ''}{experiment.name}")
+
+            def tick(k: int, i=i) -> None:
+                counted[i] += k
+                bar.update(k)
+
+            finished(i, _fly_job(config, controller_name, experiment, is_map, folders[i], prints[controller_name], loaded, tick))
+    elif todo:
+        from quadrl.io import process_pool
+
+        progress_queue = multiprocessing.get_context().Queue()
+        with process_pool(n_workers, _init_worker, (progress_queue,)) as pool:
+            futures = {pool.submit(_worker_job, i, config, *jobs[i], str(folders[i]), prints[jobs[i][0]]): i for i in todo}
+            pending = set(futures)
+            while pending:
+                ended, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                while True:
+                    try:
+                        i, k = progress_queue.get_nowait()
+                    except queue_module.Empty:
+                        break
+                    if i not in done:  # a finished job's late count is in its top-up already
+                        counted[i] += k
+                        bar.update(k)
+                for future in ended:
+                    finished(futures[future], future.result())
+                running = sorted({f"{jobs[futures[f]][0]} {'map ' if jobs[futures[f]][2] else ''}{jobs[futures[f]][1].name}"
+                                  for f in pending if f.running()})
+                bar.set_postfix_str(", ".join(running[:n_workers]), refresh=False)
     bar.close()
+    results = Results()
+    for i, (controller_name, experiment, is_map) in enumerate(jobs):  # in the jobs' order, whoever finished first
+        (results.maps if is_map else results.experiments)[(controller_name, experiment.name)] = done[i]
     return results

@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import platform
 import sys
 import time
@@ -83,9 +84,24 @@ def _save(fig, path: Path) -> str:
     return path.name
 
 
-def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: Path) -> dict[str, tuple[str, str]]:
+def tuning_logs(config: ReproduceConfig) -> dict[str, Path]:
+    """The CMA-ES logs (``*.log.csv`` beside the gains files) of the pose PID the experiments fly
+    and of the velocity PID under the shipped cascade, where they exist."""
+    from quadrl.controllers.gains import gains_path
+
+    logs = {}
+    if "pose-pid" in config.controllers:
+        logs["pose PID"] = gains_path(config.pose_gains or "tuned-pose").with_suffix(".log.csv")
+    if "cascade" in config.controllers and "cascade" not in config.policies:
+        logs["velocity PID (cascade)"] = gains_path("tuned-velocity").with_suffix(".log.csv")
+    return {label: path for label, path in logs.items() if path.exists()}
+
+
+def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: Path,
+                 logs: dict[str, Path] | None = None) -> dict[str, tuple[str, str]]:
     """Draw every figure the data allows; returns ``key -> (file name, caption)``."""
     made = {}
+    band = f"Symlog axis: linear within ±{figures.LINEAR_WITHIN:g} (dashed red lines), logarithmic outside."
     for experiment in ("waypoint", "payload"):
         if any(name == experiment for _, name in results.maps):
             made[f"maps-{experiment}"] = (_save(figures.success_maps(results, experiment), folder / f"success-maps-{experiment}.png"),
@@ -93,20 +109,28 @@ def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: 
                                          f"{'experiment' if experiment == 'waypoint' else 'course with disturbances'}.")
     if any(r.trajectories for (c, e), r in results.experiments.items() if e == "waypoint"):
         made["position"] = (_save(figures.waypoint_position(results), folder / "waypoint-position.png"),
-                            "Position over time of the successful waypoint flights (target at the origin).")
+                            f"Position over time of the successful waypoint flights (target at the origin). {band}")
         made["attitude"] = (_save(figures.waypoint_attitude(results), folder / "waypoint-attitude.png"),
-                            "Roll, pitch and yaw over time of the successful waypoint flights.")
+                            f"Roll, pitch and yaw over time of the successful waypoint flights. {band}")
     if any(curves.values()):
         made["training"] = (_save(figures.training_curves(curves), folder / "training-curves.png"),
-                            "Training curves of the learned controllers (median over the runs, min-max band).")
+                            "Training curves of the learned controllers (median over the runs, min-max band); the "
+                            "dotted lines mark the last test point of the random warm-up.")
     if any(r.trajectories for (c, e), r in results.experiments.items() if e == "payload"):
         for plane in ("xy", "xz"):
             made[f"heatmap-{plane}"] = (_save(figures.payload_heatmaps(results, plane), folder / f"payload-heatmap-{plane}.png"),
-                                        f"Payload course routes, {'seen from above' if plane == 'xy' else 'seen from the side'}.")
+                                        f"Payload course routes, {'seen from above' if plane == 'xy' else 'seen from the side'}: "
+                                        "the successful flights (top row, as the paper draws them) and the failed ones apart "
+                                        "(bottom row).")
     comparison = tuple(e.name for e in EXPERIMENTS)
     if any(c == "fixed" for c, _ in results.experiments):
         made["fixed"] = (_save(figures.fixed_vs_randomized(results, comparison), folder / "fixed-vs-randomized.png"),
-                         "Success rates of the policy trained on the fixed vehicle and of the domain-randomized one.")
+                         "Left: success rates of the policy trained on the fixed vehicle and of the domain-randomized "
+                         "one (axis zoomed to the data). Right: the paper's fixed-vehicle result (runs of 10 that "
+                         "complete the payload course) beside our fixed-vehicle policy's success rate.")
+    if logs:
+        made["tuning"] = (_save(figures.tuning_curves(logs), folder / "tuning-curves.png"),
+                          "CMA-ES tuning of the shipped PID gains: best fitness so far and population median per iteration.")
     return made
 
 
@@ -141,7 +165,117 @@ def _fixed_text(results: Results) -> str:
     return text + ("; ".join(parts).capitalize() + "." if parts else "")
 
 
-def build_report(config: ReproduceConfig, results: Results, made: dict, meta: dict) -> document.Report:
+WAYPOINT_SUCCESS_TEXT = (
+    "Success is the paper's: the vehicle is still inside the 4 m box, upright, when the 12.5 s flight ends. "
+    "It asks nothing of where the vehicle is then: a pose-PID flight still swinging ±0.5 m around the target "
+    "counts as a success. The **precise success rate** rows are stricter [chosen]: a success whose mean "
+    "distance to the target over the last second is at most 0.1 m and whose speed has settled (stays at or "
+    "below 0.1 m/s) before the flight ends. The paper has no such figure.")
+
+PAYLOAD_PRECISE_TEXT = (
+    "The **precise success rate** rows are stricter [chosen]: a completed course (P reached again, within "
+    "0.15 m of the noisy measurement) whose true distance to P is at most 0.1 m when it ends.")
+
+
+def _settling_text(results: Results, experiment: str = "waypoint-disturbed") -> str:
+    """Why the disturbed waypoint settling times sit at about 12.5 s: how many successful flights
+    never settle."""
+    from quadrl.envs.effects import PAPER_DISTURBANCES
+
+    ok = [r for (c, e), result in results.experiments.items() if e == experiment for r in result.rows if r["success"]]
+    if not ok:
+        return ""
+    never = sum(r["settling_time"] >= r["duration"] - 1e-9 for r in ok)
+    effects = ", ".join(f"{k.replace('_', ' ')} {v:g}" for k, v in PAPER_DISTURBANCES.items())
+    return (f"Its settling times sit at about 12.5 s because {never} of the {len(ok)} successful flights never "
+            f"settle: with the paper's disturbances ({effects}) every controller keeps answering the noise of its "
+            "measurements, the speed never stays at or below 0.1 m/s to the end, and such a flight's settling "
+            "time is, by SPEC 8's definition, the flight's end (12.5 s). The precise success rate counts none "
+            "of them, and the final errors include the vehicles' jitter.")
+
+
+def _warmup_text(config: ReproduceConfig, curves: dict) -> str:
+    """Why the first episodes of the training curves are flat: the random warm-up."""
+    parts = []
+    for name, runs in curves.items():
+        if not runs:
+            continue
+        steps = None
+        policy = Path(config.policies.get(name) or shipped_policy_path(name)).with_suffix(".json")
+        if policy.exists():
+            steps = (json.loads(policy.read_text()).get("sac") or {}).get("initial_random_steps")
+        end = figures.warmup_episode(runs)
+        if end is not None:
+            parts.append(f"{LABELS[name]}: the first {steps if steps is not None else 'initial_random_steps'} "
+                         f"environment steps, about {end:.0f} episodes (the random flights crash early, so "
+                         "episodes are short)")
+    if not parts:
+        return ""
+    return ("The first episodes are flat because the actions are uniformly random warm-up steps "
+            "(the SAC preset's `initial_random_steps`) and no gradient step is taken until they are collected; "
+            "the test policy is the untrained network meanwhile. " + "; ".join(parts) + ".")
+
+
+def _gains_rows(config: ReproduceConfig) -> list[dict]:
+    """The PID gains the experiments fly beside the paper's, one row per gain."""
+    from quadrl.controllers.gains import gains_path
+
+    files = {}
+    if "pose-pid" in config.controllers:
+        files["pose PID (flown)"] = gains_path(config.pose_gains or "tuned-pose")
+        files["pose PID (paper)"] = gains_path("paper-pose")
+    if "cascade" in config.controllers:
+        files["velocity PID (shipped tuned)"] = gains_path("tuned-velocity")
+        files["velocity PID (paper)"] = gains_path("paper-velocity")
+    if not files:
+        return []
+    loaded = {label: json.loads(path.read_text()) for label, path in files.items()}
+    names = list(next(iter(loaded.values()))["gains"])
+    extra = sorted({k for d in loaded.values() for k in (d.get("trajectory") or {})})
+    rows = []
+    for name in names + extra:
+        row = {"gain": name}
+        for label, data in loaded.items():
+            value = {**data["gains"], **(data.get("trajectory") or {})}.get(name)
+            row[label] = "-" if value is None else f"{value:.4g}"
+        rows.append(row)
+    return rows
+
+
+def _training_run_rows(config: ReproduceConfig, curves: dict) -> list[dict]:
+    """Each training run's last test point and, for the shipped policies, its selection rate."""
+    rows = []
+    for name, runs in curves.items():
+        selection = {}
+        policy = Path(config.policies.get(name) or shipped_policy_path(name)).with_suffix(".json")
+        if name not in config.policies and policy.exists():
+            selection = json.loads(policy.read_text()).get("selection") or {}
+        rates = selection.get("selection_success_rate") or []
+        for k, run in enumerate(runs):
+            if not run:
+                continue
+            last = run[-1]
+            number = int(last.get("run", k) or k)
+
+            def num(key, digits):
+                try:
+                    value = float(last[key])
+                except (KeyError, TypeError, ValueError):
+                    return "-"
+                return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+            rows.append({
+                "controller": LABELS[name], "run": str(number), "episodes": last.get("episode", "-"),
+                "test success": num("test_success", 2), "test return": num("test_return", 1),
+                "test final error (m)": num("test_error", 3),
+                "selection success rate": f"{rates[number]:.0%}" if number < len(rates) else "-",
+                "selected": "yes" if selection.get("selected") == number else "",
+            })
+    return rows
+
+
+def build_report(config: ReproduceConfig, results: Results, made: dict, meta: dict,
+                 curves: dict | None = None) -> document.Report:
     def figs(*keys):
         return [made[k] for k in keys if k in made]
 
@@ -154,19 +288,32 @@ def build_report(config: ReproduceConfig, results: Results, made: dict, meta: di
     ] + _provenance(config)
     sections = [
         document.Section("Waypoint experiment", "Ours beside the paper's (Table 8): success rate; settling time and final "
-                         "errors as mean (standard deviation) over the successful flights. No disturbances, as in the paper.",
+                         "errors as mean (standard deviation) over the successful flights. No disturbances, as in the paper."
+                         "\n\n" + WAYPOINT_SUCCESS_TEXT,
                          tables.waypoint_rows(results), figs("maps-waypoint", "position", "attitude")),
         document.Section("Payload course", "Ours beside the paper's (Table 9): success rate with sensor noise and motor delay; "
-                         "completion time as mean ± 95% confidence half-width over the successful flights.",
+                         "completion time as mean ± 95% confidence half-width over the successful flights.\n\n"
+                         + PAYLOAD_PRECISE_TEXT,
                          tables.payload_rows(results), figs("maps-payload", "heatmap-xy", "heatmap-xz")),
-        document.Section("Beyond the paper's tables", "The waypoint experiment with disturbances (the paper reports it "
-                         "without) and the payload course without them.",
-                         tables.waypoint_rows(results, "waypoint-disturbed", with_paper=False)
-                         + tables.payload_rows(results, "payload-undisturbed", with_paper=False)),
+        document.Section("Beyond the paper: waypoint experiment with disturbances",
+                         "The waypoint experiment with the paper's sensor noise and motor delay (the paper mentions it "
+                         "but does not tabulate it); the metrics as in the waypoint table.\n\n" + _settling_text(results),
+                         tables.waypoint_rows(results, "waypoint-disturbed", with_paper=False)),
+        document.Section("Beyond the paper: payload course without disturbances",
+                         "The payload course with neither sensor noise nor motor delay (the fixed-vehicle comparison "
+                         "needs it); the metrics as in the payload table.",
+                         tables.payload_rows(results, "payload-undisturbed", with_paper=False)),
         document.Section("Failures", "Tests flown, successes and failures by reason (leaving the 4 m box, tilting past 90 degrees, "
                          "a leg's 12.5 s running out) in every experiment.", tables.failure_rows(results)),
         document.Section("Fixed vehicle vs. domain randomization", _fixed_text(results), None, figs("fixed")),
-        document.Section("Training", "Test points of the training runs of each shipped learned controller.", None, figs("training")),
+        document.Section("Training", "Test points of the training runs of each learned controller. "
+                         + _warmup_text(config, curves or {}), None, figs("training")),
+        document.Section("Training runs", "Each run's last test point; for the shipped policies the success rate "
+                         "on the selection set, and which run was selected (the best) [paper 5].",
+                         _training_run_rows(config, curves or {}) or None),
+        document.Section("PID gains", "The gains the experiments fly beside the paper's (its Tables of PID gains; "
+                         "`T_e` and `r_t` shape the pose PID's reference trajectory). Ours were tuned with CMA-ES "
+                         "on our simulator, the paper's on its own.", _gains_rows(config) or None, figs("tuning")),
         document.Section("Files", "Per-test rows: `experiments/CONTROLLER/EXPERIMENT/tests.csv`; summaries beside them; "
                          "tables: `tables/*.csv`; figures: `figures/*.png`; what ran: `reproduce.json`."),
     ]
@@ -209,7 +356,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         write_csv(out / "tables" / f"{name}.csv", rows)
     if curves is None:
         curves = {n: read_training_runs(shipped_training_files(n)) for n in LEARNED if n in config.controllers and n not in config.policies}
-    made = make_figures(results, curves, out / "figures")
+    made = make_figures(results, curves, out / "figures", tuning_logs(config))
     robust = None
     if config.stress_tests:
         from quadrl.report import robustness
@@ -223,7 +370,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         "figures": [name for name, _ in made.values()], "tables": table_rows,
         "summaries": {f"{c}/{e}": r.summary for (c, e), r in results.experiments.items()},
     }
-    report = build_report(config, results, made, meta)
+    report = build_report(config, results, made, meta, curves)
     if robust is not None:
         from quadrl.report import robustness
 

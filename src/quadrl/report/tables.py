@@ -39,6 +39,17 @@ def _success_row(controller: str, summary: dict, theirs: float | None) -> dict:
                 theirs, "-" if theirs is None else f"{theirs:.1%}", "pp", 1)
 
 
+def _precise_row(controller: str, summary: dict, what: str) -> dict:
+    """The stricter success beside the paper's [chosen, issue 15]; the paper has no such figure."""
+    ours = summary.get("precise_success_rate", math.nan)
+    text = "-" if not _finite(ours) else f"{ours:.1%} ({summary['precise_successes']} of {summary['tests']})"
+    return _row(controller, f"precise success rate ({what})", ours, text, None, "-", "pp", 1)
+
+
+PRECISE_WAYPOINT = "within 0.1 m over the last second and settled"
+PRECISE_PAYLOAD = "back at P within 0.1 m"
+
+
 def _mean_std_text(mean, std, digits: int) -> str:
     return "-" if not _finite(mean) else f"{mean:.{digits}f} ({std:.{digits}f})"
 
@@ -56,6 +67,7 @@ def waypoint_rows(results: Results, experiment: str = "waypoint", with_paper: bo
     rows = []
     for controller, summary, published in _summaries(results, experiment, paper.WAYPOINT if with_paper else {}):
         rows.append(_success_row(controller, summary, published and published["success_rate"]))
+        rows.append(_precise_row(controller, summary, PRECISE_WAYPOINT))
         for key, label, digits in _WAYPOINT_METRICS:
             mean, std = summary[f"{key}_mean"], summary[f"{key}_std"]
             theirs = published[key] if published else (None, None)
@@ -69,6 +81,7 @@ def payload_rows(results: Results, experiment: str = "payload", with_paper: bool
     rows = []
     for controller, summary, published in _summaries(results, experiment, paper.PAYLOAD if with_paper else {}):
         rows.append(_success_row(controller, summary, published and published["success_rate"]))
+        rows.append(_precise_row(controller, summary, PRECISE_PAYLOAD))
         mean, ci = summary["completion_time_mean"], summary["completion_time_ci95"]
         ours_text = "-" if not _finite(mean) else f"{mean:.3f} ± {ci:.3f}" if _finite(ci) else f"{mean:.3f}"
         theirs = published["completion_time"] if published else (None, None)
@@ -83,7 +96,7 @@ def failure_rows(results: Results) -> list[dict]:
     for (controller, experiment), result in results.experiments.items():
         summary = result.summary
         rows.append({"controller": LABELS[controller], "experiment": experiment, "tests": summary["tests"],
-                     "successes": summary["successes"], **{k.replace("_", " "): v for k, v in summary["failures"].items()}})
+                     "successes": summary["successes"], "precise successes": summary.get("precise_successes", "-"), **{k.replace("_", " "): v for k, v in summary["failures"].items()}})
     return rows
 
 

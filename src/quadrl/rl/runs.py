@@ -5,11 +5,11 @@ selection set of vehicles, reported on a separate set [paper 5, SPEC 7].
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 from pathlib import Path
 
 from quadrl.io import process_pool, write_json
+from quadrl.parallel import available_cores
 from quadrl.rl.train import CHECKPOINT, POLICY, TrainConfig, train
 
 BACKENDS = ("local", "ray")
@@ -19,37 +19,47 @@ REPORT_SEED = 8_000
 """Seed of the separate set the selected run is reported on [chosen]."""
 
 
-def _train_one(args) -> str:
-    config, out, resume = args
-    import torch
+def threads_per_run(side_by_side: int, cores: int | None = None) -> int:
+    """Torch threads of each of ``side_by_side`` runs sharing ``cores`` (None: this process'
+    :func:`~quadrl.parallel.available_cores`): ``max(1, cores // side_by_side)``, so that
+    together they never ask for more threads than there are cores."""
+    cores = available_cores() if cores is None else cores
+    return max(1, cores // max(1, side_by_side))
 
-    torch.set_num_threads(1)  # one core per run; runs are the unit of parallelism
-    train(config, out, resume=resume and (Path(out) / CHECKPOINT).exists(), progress=False)
+
+def _train_one(args) -> str:
+    config, out, resume, device, threads = args
+    train(config, out, resume=resume and (Path(out) / CHECKPOINT).exists(), progress=False, device=device, threads=threads)
     return str(Path(out) / POLICY)
 
 
 def run_all(config: TrainConfig, runs: int, out: str | Path, *, backend: str = "local", resume: bool = False,
-            workers: int = 0) -> list[str]:
+            workers: int = 0, device: str | None = None) -> list[str]:
     """Train ``runs`` runs with seeds ``config.seed + k`` into ``out/run-k``; returns their
-    policy files. ``resume`` continues each run from its checkpoint where it has one."""
+    policy files. ``resume`` continues each run from its checkpoint where it has one. Local:
+    ``workers`` processes (0: one per core, at most ``runs``) of :func:`threads_per_run`
+    threads each; Ray: one CPU and one thread per task."""
     if backend not in BACKENDS:
         raise ValueError(f"backend = {backend!r} must be one of {BACKENDS}")
     if runs < 1:
         raise ValueError(f"runs = {runs!r} must be >= 1")
     out = Path(out)
-    jobs = [(replace(config, seed=config.seed + k), str(out / f"run-{k}"), resume) for k in range(runs)]
+
+    def jobs(threads: int) -> list[tuple]:
+        return [(replace(config, seed=config.seed + k), str(out / f"run-{k}"), resume, device, threads) for k in range(runs)]
+
     if backend == "ray":
         import ray
 
         if not ray.is_initialized():
             ray.init(num_cpus=workers or None, include_dashboard=False, log_to_driver=False)
         task = ray.remote(num_cpus=1)(_train_one)
-        return ray.get([task.remote(job) for job in jobs])
-    n = workers or min(runs, os.cpu_count() or 1)
+        return ray.get([task.remote(job) for job in jobs(1)])  # num_cpus=1: one thread each
+    n = workers or min(runs, available_cores())
     if n == 1:
-        return [_train_one(job) for job in jobs]
+        return [_train_one(job) for job in jobs(threads_per_run(1))]
     with process_pool(n) as pool:  # its workers end with this process, however it ends
-        return list(pool.map(_train_one, jobs))
+        return list(pool.map(_train_one, jobs(threads_per_run(n))))
 
 
 def best_run(success_rates: list[float], completion_times: list[float]) -> int:

@@ -145,7 +145,9 @@ def squashed_log_prob(u: torch.Tensor, mean: torch.Tensor, log_sigma: torch.Tens
 
 
 class Critic(nn.Module):
-    """``Q(s, a)``: an MLP on the concatenated state and action, linear output [paper 3.3]."""
+    """``Q(s, a)``: an MLP on the concatenated state and action, linear output [paper 3.3].
+    The learner keeps its pair in one :class:`TwinCritic`; this single one is the reference
+    the twin is tested against."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
         super().__init__()
@@ -155,11 +157,54 @@ class Critic(nn.Module):
         return self.net(torch.cat([obs, act], dim=-1)).squeeze(-1)
 
 
+class TwinCritic(nn.Module):
+    """The twin critics [paper 3.3] as one network: layer ``k`` holds both critics' weights
+    stacked, ``weight_k`` ``(2, in, out)`` and ``bias_k`` ``(2, 1, out)``, so one
+    ``torch.baddbmm`` computes the layer for the pair. Critic ``i`` is exactly an MLP with
+    weights ``weight_k[i].T`` and biases ``bias_k[i, 0]``, initialized as ``nn.Linear``
+    initializes its own (uniform in +-1/sqrt(in)); ``forward`` returns ``(2, batch)``."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], copies: int = 2):
+        super().__init__()
+        sizes = [obs_dim + act_dim, *hidden, 1]
+        self.copies = copies
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:]):
+            bound = 1.0 / math.sqrt(fan_in)
+            self.weights.append(nn.Parameter(torch.empty(copies, fan_in, fan_out).uniform_(-bound, bound)))
+            self.biases.append(nn.Parameter(torch.empty(copies, 1, fan_out).uniform_(-bound, bound)))
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, *, frozen: bool = False) -> torch.Tensor:
+        """Both critics' ``Q(s, a)``, ``(2, batch)``. ``frozen``: gradients flow to the inputs
+        only, not to the weights (the actor's loss: no weight gradient nobody uses)."""
+        x = torch.cat([obs, act], dim=-1).expand(self.copies, -1, -1)
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if frozen:
+                w, b = w.detach(), b.detach()
+            x = torch.baddbmm(b, x, w)
+            if k < last:
+                x = torch.relu(x)
+        return x.squeeze(-1)
+
+    @torch.no_grad()
+    def load_critics(self, critics: list[Critic]) -> None:
+        """Copy separate :class:`Critic` s' weights into the stacked ones (tests, conversion)."""
+        for i, critic in enumerate(critics):
+            linears = [m for m in critic.net if isinstance(m, nn.Linear)]
+            for w, b, layer in zip(self.weights, self.biases, linears):
+                w[i].copy_(layer.weight.T)
+                b[i, 0].copy_(layer.bias)
+
+
 @torch.no_grad()
 def polyak_update(target: nn.Module, online: nn.Module, tau: float) -> None:
-    """``target <- tau online + (1 - tau) target``, parameter by parameter."""
-    for t, o in zip(target.parameters(), online.parameters()):
-        t.mul_(1.0 - tau).add_(o, alpha=tau)
+    """``target <- tau online + (1 - tau) target``, every parameter in one fused
+    ``_foreach`` call (the stacked critics have six tensors in all)."""
+    targets, onlines = list(target.parameters()), list(online.parameters())
+    torch._foreach_mul_(targets, 1.0 - tau)
+    torch._foreach_add_(targets, onlines, alpha=tau)
 
 
 # --------------------------------------------------------------------------------- replay
@@ -198,21 +243,43 @@ class ReplayBuffer:
 
 
 # --------------------------------------------------------------------------------- agent
+def resolve_device(device: str | torch.device | None = None) -> torch.device:
+    """``cpu`` or ``cuda``; None: cuda when a GPU is present, else cpu. ``ValueError`` (one
+    line) for ``cuda`` without a GPU or any other name."""
+    name = ("cuda" if torch.cuda.is_available() else "cpu") if device is None else str(device)
+    if name not in ("cpu", "cuda") and not name.startswith("cuda:"):
+        raise ValueError(f"device = {name!r} must be cpu or cuda")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device = {name!r}: no CUDA GPU is available to this torch ({torch.__version__}); use --device cpu")
+    return torch.device(name)
+
+
+def _adam(params, lr: float) -> torch.optim.Adam:
+    """Adam with its fused kernel (one kernel for every parameter's update; on the CPU since
+    torch 2.4), else its multi-tensor ``foreach`` path. The same update rule either way."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):  # a torch or device without the fused kernel
+        return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
 class SAC:
     """Networks, optimizers and temperature of one learner, and its gradient step."""
 
-    def __init__(self, config: SACConfig, obs_dim: int = 12, act_dim: int = 4, seed: int = 0):
+    def __init__(self, config: SACConfig, obs_dim: int = 12, act_dim: int = 4, seed: int = 0,
+                 device: str | torch.device | None = "cpu"):
         self.config = config
+        self.device = resolve_device(device)
         torch.manual_seed(seed)
-        self.actor = Actor(obs_dim, act_dim, config.hidden)
-        self.critics = nn.ModuleList([Critic(obs_dim, act_dim, config.hidden) for _ in range(2)])
-        self.targets = nn.ModuleList([Critic(obs_dim, act_dim, config.hidden) for _ in range(2)])
+        self.actor = Actor(obs_dim, act_dim, config.hidden).to(self.device)
+        self.critics = TwinCritic(obs_dim, act_dim, config.hidden).to(self.device)
+        self.targets = TwinCritic(obs_dim, act_dim, config.hidden).to(self.device)
         self.targets.load_state_dict(self.critics.state_dict())
         self.targets.requires_grad_(False)
-        self.log_alpha = torch.zeros((), requires_grad=True)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
-        self.critic_opt = torch.optim.Adam(self.critics.parameters(), lr=config.critic_lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=config.alpha_lr)
+        self.log_alpha = torch.zeros((), requires_grad=True, device=self.device)
+        self.actor_opt = _adam(self.actor.parameters(), config.actor_lr)
+        self.critic_opt = _adam(self.critics.parameters(), config.critic_lr)
+        self.alpha_opt = _adam([self.log_alpha], config.alpha_lr)
 
     @property
     def alpha(self) -> float:
@@ -221,40 +288,42 @@ class SAC:
     def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
         """One gradient step of the critics, the actor and the temperature, then Polyak."""
         c = self.config
+        batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         obs, act, rew, nxt, term = batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["terminated"]
-        alpha = self.log_alpha.exp().detach()
+        alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
             next_act, next_logp = self.actor.sample(nxt)
-            next_q = torch.min(self.targets[0](nxt, next_act), self.targets[1](nxt, next_act))
+            next_q = self.targets(nxt, next_act).min(dim=0).values  # the smaller target critic
             # Truncated episodes bootstrap: only a true termination stops the return.
             target = rew + c.gamma * (1.0 - term) * (next_q - alpha * next_logp)
-        q1, q2 = self.critics[0](obs, act), self.critics[1](obs, act)
-        critic_loss = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+        q = self.critics(obs, act)
+        # Each critic's mean squared error, summed: F.mse_loss(q1, y) + F.mse_loss(q2, y).
+        critic_loss = (q - target).square().mean(dim=1).sum()
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
 
         new_act, logp = self.actor.sample(obs)
-        # The actor's gradient flows through the critics to the actions only: freezing their
-        # parameters here skips computing weight gradients nobody uses.
-        self.critics.requires_grad_(False)
-        q_new = torch.min(self.critics[0](obs, new_act), self.critics[1](obs, new_act))
+        # The actor's gradient flows through the (just updated) critics to the actions only.
+        q_new = self.critics(obs, new_act, frozen=True).min(dim=0).values
         actor_loss = (alpha * logp - q_new).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
-        self.critics.requires_grad_(True)
 
-        alpha_loss = -(self.log_alpha * (logp.detach() + c.target_entropy)).mean()
+        logp = logp.detach()
+        alpha_loss = -(self.log_alpha * (logp + c.target_entropy)).mean()
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
 
         polyak_update(self.targets, self.critics, c.tau)
-        return {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item(), "alpha": self.alpha, "entropy": -logp.mean().item()}
+        # One transfer (one device sync) for every figure the loop logs.
+        critic, actor, log_alpha, entropy = torch.stack([critic_loss.detach(), actor_loss.detach(), self.log_alpha.detach(), -logp.mean()]).tolist()
+        return {"critic_loss": critic, "actor_loss": actor, "alpha": math.exp(log_alpha), "entropy": entropy}
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        t = torch.as_tensor(obs, dtype=torch.float32)
+        t = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         action = self.actor.deterministic(t) if deterministic else self.actor.sample(t)[0]
-        return action.numpy()
+        return action.cpu().numpy()

@@ -106,12 +106,27 @@ class TrainState:
     losses: dict = field(default_factory=dict)
 
 
-def new_state(config: TrainConfig) -> TrainState:
+def set_threads(threads: int | None = None) -> int:
+    """Give torch (and the simulator) ``threads`` threads in this process; None: every core it
+    may run on (:func:`quadrl.parallel.available_cores`). Runs side by side pass their share,
+    so that together they never ask for more threads than there are cores. Returns the count."""
+    from quadrl.parallel import available_cores, set_sim_threads
+
+    n = available_cores() if threads is None else int(threads)
+    if n < 1:
+        raise ValueError(f"threads = {threads!r} must be >= 1")
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    set_sim_threads(n)
+    return n
+
+
+def new_state(config: TrainConfig, device: str | torch.device | None = "cpu") -> TrainState:
     c = config.sac
     env = make_env(config.controller, c.num_envs, velocity_gains=config.velocity_gains)
     obs, _ = env.reset(seed=config.seed)
     return TrainState(
-        agent=SAC(c, seed=config.seed),
+        agent=SAC(c, seed=config.seed, device=device),
         buffer=ReplayBuffer(c.buffer_size, 12, 4),
         env=env,
         obs=obs,
@@ -148,21 +163,28 @@ def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES,
 
 
 def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True,
-          stop_after_episodes: int | None = None) -> TrainState:
+          stop_after_episodes: int | None = None, device: str | torch.device | None = None,
+          threads: int | None = None) -> TrainState:
     """Train (or resume) a run into folder ``out``: ``checkpoint.ckpt``, ``metrics.csv``,
     ``policy.safetensors`` (the final actor). ``stop_after_episodes`` ends the call early (a
-    checkpoint is written first), as an interruption would."""
+    checkpoint is written first), as an interruption would. ``device``: ``cpu`` or ``cuda``
+    (None: cuda when a GPU is present, else cpu; a checkpoint resumes on either). ``threads``:
+    torch threads of this run (None: every core, :func:`set_threads`)."""
+    from quadrl.rl.sac import resolve_device
+
+    device = resolve_device(device)  # a cuda without a GPU fails here, before any work
+    set_threads(threads)
     out = Path(out)
     ckpt = out / CHECKPOINT
     if resume:
         if not ckpt.exists():
             older = " (checkpoint.pt there is from an older quadrl, which pickled it: it is not read)" if (out / "checkpoint.pt").exists() else ""
             raise ValueError(f"--resume: no checkpoint at {ckpt}{older}; start without --resume")
-        state, saved_config = load_checkpoint(ckpt)
+        state, saved_config = load_checkpoint(ckpt, device=device)
         if saved_config != config:
             raise ValueError(f"--resume: {ckpt} was made with a different configuration ({saved_config}); use the same options")
     else:
-        state = new_state(config)
+        state = new_state(config, device)
     c = config.sac
     started = time.perf_counter() - state.wall_time_s
     bar = tqdm(total=c.episodes, initial=state.episodes, desc=f"train {config.controller} ({c.preset})", unit="ep", disable=not progress)
@@ -265,6 +287,7 @@ def save_checkpoint(path: Path, state: TrainState, config: TrainConfig) -> None:
         "log_alpha": agent.log_alpha.detach().clone(),
         "actor_opt": agent.actor_opt.state_dict(), "critic_opt": agent.critic_opt.state_dict(), "alpha_opt": agent.alpha_opt.state_dict(),
         "torch_rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state(agent.device) if agent.device.type == "cuda" else torch.zeros(0, dtype=torch.uint8),
         "buffer": {"size": state.buffer.size, "cursor": state.buffer.cursor,
                    "arrays": {k: torch.from_numpy(v[: state.buffer.size]) for k, v in state.buffer.arrays.items()}},
         "env": state_tree.capture(state.env),
@@ -283,9 +306,11 @@ def config_from_dict(saved: dict) -> TrainConfig:
     return TrainConfig(**{**{k: v for k, v in saved.items() if k in known}, "sac": SACConfig(**sac)})
 
 
-def load_checkpoint(path: Path) -> tuple[TrainState, TrainConfig]:
-    """The run state and configuration of a checkpoint. ``ValueError`` (one line naming the
-    file and what to do) for a missing, truncated, damaged or foreign file; nothing in it runs."""
+def load_checkpoint(path: Path, device: str | torch.device | None = "cpu") -> tuple[TrainState, TrainConfig]:
+    """The run state and configuration of a checkpoint, its learner on ``device``. ``ValueError``
+    (one line naming the file and what to do) for a missing, truncated, damaged or foreign
+    file (a checkpoint of the separate critics before :class:`~quadrl.rl.sac.TwinCritic` among
+    them); nothing in it runs."""
     path = Path(path)
     remedy = "start the run again without --resume (or into another --out)"
     data = read_checked(path, CHECKPOINT_KIND, remedy)
@@ -295,7 +320,7 @@ def load_checkpoint(path: Path) -> tuple[TrainState, TrainConfig]:
     except Exception as e:  # the checksum matched, so this is a checkpoint of another quadrl version
         raise ValueError(f"{path} holds a checkpoint this quadrl cannot read ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); {remedy}") from None
     c = config.sac
-    state = new_state(config)  # the template the saved state is written into
+    state = new_state(config, device)  # the template the saved state is written into
     agent = state.agent
     try:
         agent.actor.load_state_dict(payload["actor"])
@@ -307,6 +332,9 @@ def load_checkpoint(path: Path) -> tuple[TrainState, TrainConfig]:
         agent.critic_opt.load_state_dict(payload["critic_opt"])
         agent.alpha_opt.load_state_dict(payload["alpha_opt"])
         torch.set_rng_state(payload["torch_rng"])
+        cuda_rng = payload.get("cuda_rng")
+        if agent.device.type == "cuda" and cuda_rng is not None and cuda_rng.numel():
+            torch.cuda.set_rng_state(cuda_rng, agent.device)
         saved = payload["buffer"]
         for k, v in saved["arrays"].items():
             state.buffer.arrays[k][: saved["size"]] = v.numpy()
