@@ -1,9 +1,10 @@
 """How many cores the batched simulator may use, set once per process.
 
-The integrator splits a large batch over numba threads (vehicles are independent, so the split
-changes no number). Processes that already run side by side (the stress and reproduce workers,
-multi-run training) set it to one each, so that together they never ask for more cores than the
-machine has; a single process uses every core it may run on. ``QUADRL_SIM_THREADS`` overrides.
+The integrator can split a large batch over numba threads (vehicles are independent, so the
+split changes no number). It uses one thread unless ``QUADRL_SIM_THREADS`` asks for more (see
+:func:`sim_threads` for why); processes that run side by side (the stress and reproduce
+workers, multi-run training) set it to one each in any case, so that together they never ask for
+more cores than the machine has.
 """
 
 from __future__ import annotations
@@ -47,7 +48,11 @@ def sim_threads() -> int:
                 raise ValueError(f"QUADRL_SIM_THREADS = {env!r} must be a whole number >= 1")
             _threads = value
         else:
-            _threads = available_cores()
+            # One by default: on this 2-core machine splitting the batch made the raw simulator
+            # 1.5x faster at 1024 vehicles but the vector environment 25-30% slower (534-580
+            # against 729-835 steps/s, benchmarks/env_throughput.py, idle machine): the threads'
+            # hand-offs cost more than they save between the Python work of each step.
+            _threads = 1
     return _threads
 
 

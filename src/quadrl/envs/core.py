@@ -152,7 +152,12 @@ class QuadrotorCore:
         for key, settings in parse_disturbances(config.disturbances, n).items():
             self._add_effect(key, settings)
         self.non_finite = np.zeros(n, dtype=bool)
+        self._all_finite = np.zeros(n, dtype=bool)  # read-only: never written into
+        self._all_finite.flags.writeable = False
         self._any_non_finite = False
+        self._scaled: set[str] = set()
+        """Vehicle settings an effect has changed from the paper's at some reset (so later resets
+        must set them back)."""
         self.target_position = np.zeros((n, 3))
         self.target_yaw = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
@@ -227,7 +232,8 @@ class QuadrotorCore:
             u[k] = self.episode_rngs[i].random(u.shape[1])
         position, euler = self.task.spawn(u[:, draws:])
         params = self.distribution.parameters_from_fractions(u[:, :draws], **fixed.get("vehicle", {}))
-        if not fixed.get("allow_outside_envelope"):
+        # Drawn vehicles lie inside the envelope by construction; only given ones need the check.
+        if fixed.get("vehicle") and not fixed.get("allow_outside_envelope"):
             problem = outside_envelope(params["d"], params["r"], params["L"], params["m"])
             if problem:
                 raise ValueError(f"options['vehicle']: {problem}; pass options['allow_outside_envelope'] = True to fly it anyway")
@@ -236,13 +242,22 @@ class QuadrotorCore:
         if "euler" in fixed:
             euler = fixed["euler"]
         scale = self.effects["inertia_scale"].values["k"][index] if "inertia_scale" in self.effects else None
+        # The agile share and the inertia scale only where they can differ from the paper model's
+        # (NaN, 1): a reset of the paper's sets pays no extra checks.
+        fraction = params["motor_fraction"] if (self.distribution.agile or self.vehicles.agile[index].any()) else None
+        if scale is None and "inertia_scale" in self._scaled:
+            scale = 1.0
         self.vehicles.update(index, d=params["d"], r=params["r"], L=params["L"], m=params["m"],
-                             motor_fraction=params["motor_fraction"], inertia_scale=scale)
+                             motor_fraction=fraction, inertia_scale=scale)
+        if scale is not None:
+            self._scaled.add("inertia_scale")
         self.sim.reset(index, position=position, euler=euler)
         self.steps[index] = 0
         self.failure[index] = Failure.NONE
-        self.non_finite[index] = False
-        self._any_non_finite = bool(self.non_finite.any())
+        if self._any_non_finite:
+            self.non_finite = self.non_finite.copy()
+            self.non_finite[index] = False
+            self._any_non_finite = bool(self.non_finite.any())
         self.task.on_reset(self, index)
         for effect in self.effects.values():
             effect.on_reset(self, index)
@@ -273,8 +288,8 @@ class QuadrotorCore:
         # A state the model cannot integrate any more (NaN, or beyond the float32 observation's
         # range) ends the flight as a failure; without this check NaN compares false against
         # every bound and such a flight would "succeed".
-        self.non_finite = ~m.finite
-        self._any_non_finite = bool(self.non_finite.any())
+        self._any_non_finite = bool(m.any_non_finite())
+        self.non_finite = ~m.finite if self._any_non_finite else self._all_finite
         out_of_bounds = m.max_abs_position > BOX_HALF_WIDTH_M
         tilted = m.tilt_cos < 0.0
         crashed = out_of_bounds | tilted

@@ -291,6 +291,7 @@ class MotorCapEffect(Effect):
 
     def physics(self, core):
         core.sim.motor_cap[:] = self.values["rpm"]
+        core.sim.capped = True
 
 
 class MotorFaultEffect(Effect):

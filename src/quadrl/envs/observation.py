@@ -119,6 +119,9 @@ class Measurement:
         """``(N,)`` bool: the state and the observation are finite and within float32's range."""
         return self._finite > 0.5
 
+    def any_non_finite(self) -> bool:
+        return self._finite.min() < 0.5
+
     def update(self, state: np.ndarray, target_pos: np.ndarray, target_yaw: np.ndarray, index=None) -> None:
         """Recompute from ``state``: every vehicle, or only those at ``index`` (an index array)."""
         fields = (self.obs, self.error_norm, self.tilt_norm, self.yaw_error_abs, self.tilt_cos, self.max_abs_position, self._finite)

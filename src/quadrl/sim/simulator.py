@@ -58,6 +58,8 @@ class Simulator:
         self.state = st.make_state(np.zeros((len(vehicles), 3)))
         self.time = np.zeros(len(vehicles))
         self.motor_cap = np.full(len(vehicles), MAX_RPM)
+        self.capped = False
+        """Whether ``motor_cap`` is in use (set by whoever writes it)."""
         self.force = np.zeros((len(vehicles), 3))
         self.efficiency = np.ones((len(vehicles), 4))
 
@@ -79,7 +81,8 @@ class Simulator:
         rpm = np.asarray(rpm, dtype=np.float64)
         check_shape("rpm", rpm, (self.n, 4))
         check_finite("rpm", rpm)
-        rpm = saturate_rpm(rpm, self.motor_cap[:, None])
+        # The paper's cap is one number; a per-vehicle cap (the rpm_max effect) only when set.
+        rpm = saturate_rpm(rpm, self.motor_cap[:, None] if self.capped else MAX_RPM)
         integrate(self.state, np.ascontiguousarray(rpm), self.vehicles, self.control_dt, self.n_substeps, self.force, self.efficiency)
         self.time += self.control_dt
         return self.state

@@ -236,8 +236,9 @@ class Vehicles:
         shape = np.shape(self.m[index])
         fraction = None if motor_fraction is None else np.broadcast_to(np.asarray(motor_fraction, dtype=np.float64), shape)
         scale = None if inertia_scale is None else np.broadcast_to(np.asarray(inertia_scale, dtype=np.float64), shape)
-        _check_extras(np.atleast_1d(fraction if fraction is not None else np.full(shape, np.nan)),
-                      np.atleast_1d(scale if scale is not None else np.ones(shape)), numbers=numbers)
+        if fraction is not None or scale is not None:
+            _check_extras(np.atleast_1d(fraction if fraction is not None else np.full(shape, np.nan)),
+                          np.atleast_1d(scale if scale is not None else np.ones(shape)), numbers=numbers)
         for name in ("d", "r", "L", "m"):
             getattr(self, name)[index] = new[name]
         if fraction is not None:
