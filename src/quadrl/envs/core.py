@@ -152,12 +152,10 @@ class QuadrotorCore:
         for key, settings in parse_disturbances(config.disturbances, n).items():
             self._add_effect(key, settings)
         self.non_finite = np.zeros(n, dtype=bool)
-        self._all_finite = np.zeros(n, dtype=bool)  # read-only: never written into
-        self._all_finite.flags.writeable = False
+        self._all_finite = np.zeros(n, dtype=bool)  # shared by steps without a non-finite vehicle; never written into
         self._any_non_finite = False
-        self._scaled: set[str] = set()
-        """Vehicle settings an effect has changed from the paper's at some reset (so later resets
-        must set them back)."""
+        self._inertia_scaled = False
+        """An effect has scaled some vehicle's inertia at a reset (later resets must set it back)."""
         self.target_position = np.zeros((n, 3))
         self.target_yaw = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
@@ -245,12 +243,12 @@ class QuadrotorCore:
         # The agile share and the inertia scale only where they can differ from the paper model's
         # (NaN, 1): a reset of the paper's sets pays no extra checks.
         fraction = params["motor_fraction"] if (self.distribution.agile or self.vehicles.agile[index].any()) else None
-        if scale is None and "inertia_scale" in self._scaled:
+        if scale is None and self._inertia_scaled:
             scale = 1.0
         self.vehicles.update(index, d=params["d"], r=params["r"], L=params["L"], m=params["m"],
                              motor_fraction=fraction, inertia_scale=scale)
         if scale is not None:
-            self._scaled.add("inertia_scale")
+            self._inertia_scaled = True
         self.sim.reset(index, position=position, euler=euler)
         self.steps[index] = 0
         self.failure[index] = Failure.NONE
