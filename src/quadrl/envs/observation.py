@@ -31,7 +31,7 @@ BODY_VEL = slice(U, W + 1)
 BODY_RATES = slice(P, R + 1)
 OBS_SIZE = 12
 OBS_FLOAT_MAX = float(np.finfo(np.float32).max)
-"""Observations are float32: a value beyond its range is as lost as NaN."""
+"""Observations are float32: a value beyond its range is as lost as NaN [derived: float32's largest finite value]."""
 OBS_NAMES = ("e_x", "e_y", "e_z", "e_psi", "phi", "theta", "u", "v", "w", "p", "q", "r")
 
 

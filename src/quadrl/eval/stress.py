@@ -32,7 +32,7 @@ from quadrl.envs.effects import EFFECTS, PAPER_DISTURBANCES
 from quadrl.sim.vehicle import MAX_RPM, get_distribution
 
 WILSON_Z = 1.959963984540054
-"""z of a two-sided 95% interval."""
+"""z of a two-sided 95% interval [derived: the normal quantile at 0.975; SPEC 10 asks for Wilson 95%]."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +79,7 @@ the paper's condition and were set from a 40-test run of every shipped controlle
 goes on past the level where the best of them falls below 50%, with its steps where they part."""
 
 DEFAULT_TESTS = 200
+"""Tests per controller, axis and level [SPEC 10: N tests, default 200]."""
 CHUNK_TESTS = 200
 """Tests of one axis flown together, times the number of levels [chosen: a step's fixed Python
 cost is shared by up to 1200 vehicles; measured 118 against 84 flights/s for the fully-learned
