@@ -1,5 +1,5 @@
 """Per-step latency of the shipped fully-learned policy at batch 1: PyTorch, onnxruntime and the
-exported C, all on one thread, in one run.
+exported C, all on one thread, in one run (``--policy PATH``: another fully-learned policy file).
 
 Each call is timed alone and the median is reported; the observations are recorded from payload
 course flights (ReLU sparsity, which the C skips, is then what it is in flight). PyTorch and
@@ -10,7 +10,14 @@ use (``-std=c99 -O2``, baseline x86-64: ``fmaf`` is a libm call there), with
 ``-march=native`` (the compiler emits the CPU's FMA and vector instructions, as a
 flight-controller build for its own FPU does; the same bits as the first, tests/test_export_c.py).
 
-    .venv/bin/python benchmarks/export_latency.py [--calls 20000]
+    .venv/bin/python benchmarks/export_latency.py [--calls 20000] [--policy PATH] [--no-integral]
+
+Each runtime is timed as it is deployed, with the position integral every learned controller flies
+with by default (``--no-integral``: the network alone, the paper's controller): PyTorch runs
+``PositionIntegral.shift`` and the network (what ``LearnedController`` does per step, without its
+128-row blocks), onnxruntime the graph with its ``state`` fed back, the C ``quadrl_policy_act``,
+which steps the integral in its state; one more C row is the ``-march=native`` build with
+``-DQUADRL_POLICY_NO_INTEGRAL``, the network alone, for what the integral costs.
 
 The last line is ``c_us_per_step: X``, the ``-march=native`` build (goal: X <= 10).
 """
@@ -94,47 +101,67 @@ def _c_median_us(folder: Path, flags: list[str], obs: np.ndarray, calls: int) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=20000, help="timed calls per runtime (default 20000)")
+    parser.add_argument("--policy", default=None, help="a fully-learned policy file (default: the shipped one)")
+    parser.add_argument("--no-integral", action="store_true", help="time the network alone, without the position integral")
     args = parser.parse_args()
+    integral = not args.no_integral
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     import torch
 
     from quadrl.controllers.learned import LearnedController
+    from quadrl.controllers.position_integral import PositionIntegral
     from quadrl.deploy import export
     from quadrl.deploy.c_export import CFLAGS
     from quadrl.deploy.onnx_export import session
     from quadrl.deploy.parity import record_flights
 
     torch.set_num_threads(1)
-    reference = LearnedController("fully-learned")
+    reference = LearnedController("fully-learned", args.policy, integral=integral)
     obs = record_flights(reference, tests=16).obs.reshape(-1, 12)[:4000]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        onnx_path = export("fully-learned", "onnx", folder / "policy.onnx")[0]
-        export("fully-learned", "c", folder / "policy.c")
+        onnx_path = export("fully-learned", "onnx", folder / "policy.onnx", args.policy, integral=integral)[0]
+        export("fully-learned", "c", folder / "policy.c", args.policy, integral=integral)
         (folder / "driver.c").write_text(DRIVER)
         np.ascontiguousarray(obs, np.float32).tofile(folder / "obs.f32")
         single = [o[None].copy() for o in obs]
 
         actor = reference.actor
-        tensors = [torch.from_numpy(o) for o in single]
+        position_integral = PositionIntegral(1, 1.0 / 40.0)
 
         def torch_step(x):
             with torch.no_grad():
-                return actor.deterministic(x)
+                if integral:
+                    x = position_integral.shift(x.astype(np.float64))
+                return actor.deterministic(torch.from_numpy(x))
 
-        torch_us = _median_us(torch_step, tensors, args.calls)
+        torch_us = _median_us(torch_step, single, args.calls)
         ort = session(onnx_path, threads=1)
-        ort_us = _median_us(lambda x: ort.run(["action"], {"obs": x}), single, args.calls)
+        if integral:
+            state = [np.zeros((1, 3))]
+
+            def ort_step(x):
+                action, state[0] = ort.run(["action", "state_out"], {"obs": x, "state": state[0]})
+                return action
+
+            ort_us = _median_us(ort_step, single, args.calls)
+        else:
+            ort_us = _median_us(lambda x: ort.run(["action"], {"obs": x}), single, args.calls)
         base = " ".join(CFLAGS[:2])
         rows = [(f"pytorch {torch.__version__}", torch_us), ("onnxruntime", ort_us)]
         rows.append((f"c, {base} (fmaf: a libm call)", _c_median_us(folder, list(CFLAGS), obs, args.calls)))
         rows.append((f"c, {base} -DQUADRL_POLICY_NO_FMA", _c_median_us(folder, [*CFLAGS, "-DQUADRL_POLICY_NO_FMA"], obs, args.calls)))
         c_native_us = _c_median_us(folder, [*CFLAGS, "-march=native"], obs, args.calls)
         rows.append((f"c, {base} -march=native", c_native_us))
+        if integral:
+            rows.append((f"c, {base} -march=native -DQUADRL_POLICY_NO_INTEGRAL (network alone)",
+                         _c_median_us(folder, [*CFLAGS, "-march=native", "-DQUADRL_POLICY_NO_INTEGRAL"], obs, args.calls)))
 
     hidden = [layer for layer in actor.body if isinstance(layer, torch.nn.Linear)]
-    print(f"shipped fully-learned policy, 12-{'-'.join(str(h.out_features) for h in hidden)}-4, batch 1, one thread, "
+    which = "shipped fully-learned policy" if args.policy is None else f"fully-learned policy {args.policy}"
+    print(f"{which}, 12-{'-'.join(str(h.out_features) for h in hidden)}-4, "
+          f"{'with the position integral' if integral else 'the network alone'}, batch 1, one thread, "
           f"median of {args.calls} calls each")
     width = max(len(label) for label, _ in rows)
     for label, us in rows:

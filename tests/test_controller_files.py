@@ -13,8 +13,8 @@ from quadrl import cli
 from quadrl.controllers.learned import shipped_policy_path
 from quadrl.eval import stress as stress_module
 from quadrl.eval.stress import Job, StressConfig, jobs_for, load_controller
-from quadrl.rl.policy_file import save_policy
-from quadrl.rl.sac import Actor
+from quadrl.policy.actor import Actor
+from quadrl.policy.file import save_policy
 
 from test_cli import assert_one_line_error, run
 
@@ -50,7 +50,7 @@ def flown(monkeypatch):
         raise _Stop
 
     import quadrl.eval.protocol as protocol
-    import quadrl.render as render
+    import quadrl.eval.render as render
 
     monkeypatch.setattr(protocol, "evaluate", capture)
     monkeypatch.setattr(render, "render_flight", capture)

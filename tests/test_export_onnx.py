@@ -1,6 +1,12 @@
 """ONNX export and ``quadrl export``: the graph's interface and provenance, byte-identical files for
 the same input, parity with the PyTorch actor on 10 000 observations (recorded flights, random,
-edges), the same successes test by test on 100 payload courses, and one clear line for bad input."""
+edges), the same successes test by test on 100 payload courses, and one clear line for bad input.
+
+The default graph flies what ``LearnedController(name)`` flies: it carries the position integral
+as an explicit float64 state (``state`` [N, 3] in, ``state_out`` out); flown step by step over
+recorded flights and held offsets, its integral is the Python one bit for bit and its actions
+agree within TOLERANCE. ``export(..., integral=False)`` is the network alone (``obs`` ->
+``action``), as ``LearnedController(name, integral=False)``."""
 
 from __future__ import annotations
 
@@ -14,20 +20,32 @@ import torch
 from quadrl.cli import main
 from quadrl.controllers.base import Targets
 from quadrl.controllers.learned import LearnedController, shipped_policy_path
+from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M, PositionIntegral)
 from quadrl.deploy import EXPORTABLE, export
-from quadrl.deploy.onnx_export import GAINS_KEY, OPSET, PROVENANCE_KEY, OnnxController, onnx_metadata, session, to_onnx
-from quadrl.deploy.parity import observation_set, record_flights, synthetic_observations
+from quadrl.deploy.onnx_export import (GAINS_KEY, INTEGRAL_KEY, OPSET, PROVENANCE_KEY, RATE_KEY, OnnxController,
+                                       onnx_metadata, session, to_onnx)
+from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, synthetic_observations
 from quadrl.deploy.policy import ExportedPolicy, file_sha256, layers_of
-from quadrl.rl.sac import Actor
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
+from quadrl.policy.actor import Actor
 
 TOLERANCE = 1e-5
+DT = 1.0 / 40.0
+NETWORK_OPS = ["Gemm", "Relu", "Gemm", "Relu", "Gemm", "Tanh", "Clip"]
 
 
 @pytest.fixture(scope="module")
 def onnx_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("onnx")
     return {name: export(name, "onnx", folder / f"{name}.onnx")[0] for name in EXPORTABLE}
+
+
+@pytest.fixture(scope="module")
+def plain_files(tmp_path_factory):
+    """``integral=False``: the network alone."""
+    folder = tmp_path_factory.mktemp("plain")
+    return {name: export(name, "onnx", folder / f"{name}-plain.onnx", integral=False)[0] for name in EXPORTABLE}
 
 
 @pytest.fixture(scope="module")
@@ -40,60 +58,155 @@ def flights(reference):
     return {name: record_flights(reference[name], tests=16) for name in EXPORTABLE}
 
 
-def test_graph_interface_opset_and_provenance(onnx_files, reference):
+def _values(values) -> list[tuple]:
+    return [(v.name, v.type.tensor_type.elem_type, v.type.tensor_type.shape.dim[0].dim_param,
+             v.type.tensor_type.shape.dim[1].dim_value) for v in values]
+
+
+def test_graph_interface_opset_and_provenance(onnx_files, plain_files, reference):
+    single, double = onnx.TensorProto.FLOAT, onnx.TensorProto.DOUBLE
+    for files, integral in ((onnx_files, True), (plain_files, False)):
+        for name, path in files.items():
+            model = onnx.load(str(path))
+            onnx.checker.check_model(model)
+            assert [o.version for o in model.opset_import if o.domain == ""] == [OPSET]
+            inputs, outputs = [("obs", single, "N", 12)], [("action", single, "N", 4)]
+            if integral:
+                inputs.append(("state", double, "N", 3))
+                outputs.append(("state_out", double, "N", 3))
+            assert _values(model.graph.input) == inputs and _values(model.graph.output) == outputs
+            ops = [n.op_type for n in model.graph.node]
+            assert ops[-len(NETWORK_OPS):] == NETWORK_OPS and (len(ops) > len(NETWORK_OPS)) == integral
+            meta = onnx_metadata(path)
+            provenance = json.loads(meta[PROVENANCE_KEY])
+            assert provenance["controller"] == name
+            assert provenance["policy_sha256"] == file_sha256(shipped_policy_path(name))
+            assert provenance["policy_metadata"]["controller"] == name
+            assert provenance["quadrl_version"] and len(provenance["commit"]) >= 7
+            if name == "cascade":
+                assert json.loads(meta[GAINS_KEY])["gains"] == reference[name].pid.gains.to_dict()["gains"]
+            else:
+                assert GAINS_KEY not in meta
+            assert (INTEGRAL_KEY in meta) == integral and ("position_integral" in provenance) == integral
+            assert (RATE_KEY in meta) == (integral or name == "cascade")
+
+
+def test_the_graph_says_how_its_integral_is_computed(onnx_files):
     for name, path in onnx_files.items():
-        model = onnx.load(str(path))
-        onnx.checker.check_model(model)
-        assert [o.version for o in model.opset_import if o.domain == ""] == [OPSET]
-        (inp,), (out,) = model.graph.input, model.graph.output
-        assert inp.name == "obs" and out.name == "action"
-        for value, width in ((inp, 12), (out, 4)):
-            assert value.type.tensor_type.elem_type == onnx.TensorProto.FLOAT
-            dims = value.type.tensor_type.shape.dim
-            assert dims[0].dim_param == "N" and dims[1].dim_value == width
-        assert [n.op_type for n in model.graph.node] == ["Gemm", "Relu", "Gemm", "Relu", "Gemm", "Tanh", "Clip"]
         meta = onnx_metadata(path)
+        constants = json.loads(meta[INTEGRAL_KEY])
+        assert constants["enabled"] is True and float(meta[RATE_KEY]) == 40.0
+        assert (constants["gain_per_s"], constants["radius_m"], constants["limit_m"], constants["dt_s"]) == (
+            POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_RADIUS_M, POSITION_INTEGRAL_LIMIT_M, DT)
+        assert (constants["input"], constants["output"], constants["precision"]) == ("state", "state_out", "float64")
         provenance = json.loads(meta[PROVENANCE_KEY])
-        assert provenance["controller"] == name
-        assert provenance["policy_sha256"] == file_sha256(shipped_policy_path(name))
-        assert provenance["policy_metadata"]["controller"] == name
-        assert provenance["quadrl_version"] and len(provenance["commit"]) >= 7
-        if name == "cascade":
-            assert json.loads(meta[GAINS_KEY])["gains"] == reference[name].pid.gains.to_dict()["gains"]
-        else:
-            assert GAINS_KEY not in meta
+        assert provenance["position_integral"]["rule"] == constants["rule"]
+        doc = onnx.load(str(path)).doc_string
+        assert "state_out" in doc and "I <- I + e * (K * dt); then each entry I <- clip(I, -L, L)" in doc
+        assert (f"K = {POSITION_INTEGRAL_GAIN!r} 1/s, R = {POSITION_INTEGRAL_RADIUS_M!r} m, "
+                f"L = {POSITION_INTEGRAL_LIMIT_M!r} m") in doc
+        assert "replaced by float32(e + I)" in doc and "velocity PID reads the unshifted" in doc
 
 
-def test_same_input_gives_byte_identical_files(onnx_files, tmp_path):
+def test_same_input_gives_byte_identical_files(onnx_files, plain_files, tmp_path):
     for name in ("fully-learned", "cascade"):
         again = export(name, "onnx", tmp_path / f"{name}-again.onnx")[0]
         assert again.read_bytes() == onnx_files[name].read_bytes()
+        again = export(name, "onnx", tmp_path / f"{name}-plain-again.onnx", integral=False)[0]
+        assert again.read_bytes() == plain_files[name].read_bytes()
     assert main(["export", "--controller", "cascade", "--format", "onnx", "--out", str(tmp_path / "cli.onnx")]) == 0
-    assert (tmp_path / "cli.onnx").read_bytes() == onnx_files["cascade"].read_bytes()
+    assert (tmp_path / "cli.onnx").read_bytes() == onnx_files["cascade"].read_bytes()  # the default: with the integral
 
 
-def test_onnxruntime_matches_pytorch_on_10000_observations(onnx_files, reference, flights):
+def test_onnxruntime_matches_pytorch_on_10000_observations(plain_files, reference, flights):
     for name in EXPORTABLE:
         obs = observation_set(flights[name])
         assert obs.shape == (10_000, 12) and np.all(np.isfinite(obs))
         with torch.no_grad():
             expected = reference[name].actor.deterministic(torch.as_tensor(obs)).numpy()
-        got = OnnxController(onnx_files[name]).policy(obs)
+        got = OnnxController(plain_files[name]).policy(obs)
         assert got.dtype == np.float32 and got.shape == (10_000, 4)
         assert np.abs(got - expected).max() <= TOLERANCE, name
         assert np.all(np.abs(got) <= 1.0)
 
 
-def test_onnx_cascade_replays_the_recorded_flights(onnx_files, flights):
-    """The ONNX cascade (graph + the velocity PID from its metadata) gives the motor actions the
-    PyTorch cascade gave, step by step."""
-    recorded = flights["cascade"]
-    controller = OnnxController(onnx_files["cascade"])
-    n = recorded.obs.shape[1]
-    controller.reset(n, 1.0 / 40.0)
-    for t in range(len(recorded.obs)):
-        action = controller.act(recorded.obs[t], Targets(np.zeros((n, 3)), recorded.target_yaw[t], np.zeros(n, bool)))
-        assert np.abs(action - recorded.actions[t]).max() <= TOLERANCE, t
+def test_the_integral_graph_matches_python_for_any_state(onnx_files, reference, flights):
+    """One call of the graph on 10 000 observations (recorded, random, edges) with random
+    integrals (zeros and +-L among them): state_out is PositionIntegral's update bit for bit, and
+    the action is the PyTorch network of the shifted observation within TOLERANCE."""
+    obs = observation_set(flights["fully-learned"])
+    rng = np.random.default_rng(9)
+    state = rng.uniform(-POSITION_INTEGRAL_LIMIT_M, POSITION_INTEGRAL_LIMIT_M, (len(obs), 3))
+    state[:100] = 0.0
+    state[100:200] = POSITION_INTEGRAL_LIMIT_M * rng.choice([-1.0, 1.0], (100, 3))
+    integral = PositionIntegral(len(obs), DT)
+    integral.value[:] = state
+    shifted = integral.shift(obs.astype(np.float64))
+    for name, path in onnx_files.items():
+        action, state_out = OnnxController(path).step(obs, state)
+        assert state_out.dtype == np.float64 and np.array_equal(state_out, integral.value)
+        with torch.no_grad():
+            network = reference[name].actor.deterministic(torch.as_tensor(shifted)).numpy()
+        assert np.abs(action - network).max() <= TOLERANCE, name
+        assert np.all(np.abs(action) <= 1.0)
+
+
+def _fly(controller, obs_steps, yaw_steps=None):
+    """Actions ``(T, N, 4)`` and integrals ``(T, N, 3)`` of a controller (OnnxController or
+    LearnedController) flown from a reset over the observations ``(T, N, 12)``."""
+    n = obs_steps.shape[1]
+    controller.reset(n, DT)
+    actions, integrals = [], []
+    for t, obs in enumerate(obs_steps):
+        yaw = np.zeros(n) if yaw_steps is None else np.asarray(yaw_steps[t], np.float64)
+        actions.append(controller.act(obs, Targets(np.zeros((n, 3)), yaw, np.zeros(n, bool))))
+        value = controller.integral
+        integrals.append(np.array(getattr(value, "value", value), dtype=np.float64))
+    return np.stack(actions), np.stack(integrals)
+
+
+def test_onnx_flies_as_the_learned_controller_step_by_step(onnx_files, reference, flights):
+    """OnnxController (the graph with its state fed back; for the cascade, the velocity PID beside
+    it reading the unshifted observation) against LearnedController, step by step: over the
+    recorded payload flights (16 courses each) and over offsets held until the integral
+    saturates. The integral is the same bits at every step, the actions agree within TOLERANCE."""
+    for name in EXPORTABLE:
+        controller = OnnxController(onnx_files[name])
+        recorded = flights[name]
+        got, integral = _fly(controller, recorded.obs, recorded.target_yaw)
+        assert np.array_equal(integral, recorded.integral), name
+        assert np.abs(got - recorded.actions).max() <= TOLERANCE, name
+        assert np.abs(recorded.integral).max() > 0.01, name
+
+        offsets = offset_sequences()
+        expected, expected_integral = _fly(reference[name], offsets)
+        got, integral = _fly(controller, offsets)
+        assert np.array_equal(integral, expected_integral), name
+        assert np.abs(got - expected).max() <= TOLERANCE, name
+        assert np.abs(integral).max() == POSITION_INTEGRAL_LIMIT_M
+
+
+def test_the_network_alone_flies_as_the_controller_without_integral(plain_files):
+    """``integral=False``: the graph of the network alone, flown as LearnedController(name,
+    integral=False) flies (its own recorded flights)."""
+    for name in EXPORTABLE:
+        own = record_flights(LearnedController(name, integral=False), tests=8)
+        controller = OnnxController(plain_files[name])
+        n = own.obs.shape[1]
+        controller.reset(n, DT)
+        assert controller.integral is None
+        for t in range(len(own.obs)):
+            action = controller.act(own.obs[t], Targets(np.zeros((n, 3)), own.target_yaw[t], np.zeros(n, bool)))
+            assert np.abs(action - own.actions[t]).max() <= TOLERANCE, (name, t)
+
+
+def test_the_integral_graph_refuses_another_rate_and_a_stateless_call(onnx_files, plain_files):
+    controller = OnnxController(onnx_files["fully-learned"])
+    with pytest.raises(ValueError, match="40 Hz"):
+        controller.reset(2, 0.01)
+    with pytest.raises(ValueError, match="step\\(obs, state\\)"):
+        controller.policy(np.zeros((2, 12), np.float32))
+    OnnxController(plain_files["fully-learned"]).reset(2, 0.01)  # the network alone has no period
 
 
 def test_other_network_sizes_export_too(tmp_path):

@@ -1,4 +1,4 @@
-"""``quadrl export --format safetensors``: the project's own policy format (quadrl.rl.policy_file),
+"""``quadrl export --format safetensors``: the project's own policy format (quadrl.policy.file),
 byte-identical for the same input, loaded by ``quadrl.controllers.load(..., policy=PATH)`` into a
 controller that acts as the source does, bit for bit; a legacy ``.pt`` policy converts."""
 
@@ -51,3 +51,16 @@ def test_safetensors_output_must_be_named_so(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "NAME.safetensors" in err and "\n" not in err
     assert not list(tmp_path.iterdir())
+
+
+def test_a_policy_file_holds_no_integral_choice(tmp_path):
+    """The position integral is the controller's, chosen where the file is loaded (``integral=``
+    of ``controllers.load``): a policy file exported "without it" would only pretend, so that is
+    refused in one line."""
+    with pytest.raises(ValueError, match="integral=False") as error:
+        export("fixed", "safetensors", tmp_path / "p.safetensors", integral=False)
+    assert "\n" not in str(error.value) and not list(tmp_path.iterdir())
+    out = export("fixed", "safetensors", tmp_path / "p.safetensors")[0]
+    obs = synthetic_observations(500, seed=3)
+    assert np.array_equal(_actions(controllers.load("fixed", policy=out, integral=False), obs),
+                          _actions(controllers.load("fixed", integral=False), obs))

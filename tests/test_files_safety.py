@@ -8,6 +8,8 @@ import json
 import os
 import pickle
 import shutil
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -19,9 +21,10 @@ from safetensors.torch import save_file
 from quadrl import controllers
 from quadrl.controllers.learned import LEARNED, LearnedController, load_actor, shipped_policy_path
 from quadrl.io import atomic_write_checked, read_checked
-from quadrl.rl import policy_file
-from quadrl.rl.policy_file import load_policy, save_policy
-from quadrl.rl.sac import Actor, SACConfig
+from quadrl.policy import file as policy_file
+from quadrl.policy.actor import Actor
+from quadrl.policy.file import load_policy, save_policy
+from quadrl.rl.sac import SACConfig
 from quadrl.rl.train import CHECKPOINT, POLICY, TrainConfig, load_checkpoint, train
 
 
@@ -180,6 +183,22 @@ def test_a_legacy_pt_policy_loads_only_through_weights_only_and_converts(tmp_pat
     np.testing.assert_array_equal(converted.act(obs, None), new.act(obs, None))
 
 
+def test_the_legacy_conversion_runs_as_the_module_its_messages_name(tmp_path):
+    """``python -m quadrl.policy.file OLD.pt NEW.safetensors``, the command a legacy file's
+    warning names, converts it to the policy the in-process conversion writes."""
+    actor, _ = load_actor(shipped_policy_path("fixed"))
+    legacy = tmp_path / "old.pt"
+    torch.save({"actor": actor.state_dict(), "hidden": [256, 256], "controller": "fixed", "preset": "fast", "seed": 0,
+                "episodes": 1200, "wall_time_s": 1.0}, legacy)
+    with pytest.warns(UserWarning, match=r"python -m quadrl\.policy\.file "):
+        load_policy(legacy)
+    done = subprocess.run([sys.executable, "-m", "quadrl.policy.file", str(legacy), str(tmp_path / "cli.safetensors")],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert policy_file.main([str(legacy), str(tmp_path / "here.safetensors")]) == 0
+    assert (tmp_path / "cli.safetensors").read_bytes() == (tmp_path / "here.safetensors").read_bytes()
+
+
 @pytest.mark.parametrize("container", ["pickle", "torch-zip"])
 def test_a_crafted_pt_policy_runs_no_code(tmp_path, container):
     marker = tmp_path / "pwned"
@@ -289,7 +308,7 @@ def test_a_finished_run_writes_a_safetensors_policy(finished_run):
 
 
 def test_ship_copies_the_checked_policy(finished_run, tmp_path, monkeypatch):
-    from quadrl.rl import export
+    from quadrl.pipeline import ship as export
 
     monkeypatch.setattr(export, "shipped_policy_path", lambda name: tmp_path / f"{name}.safetensors")
     target = export.ship(finished_run, "fully-learned", command="quadrl train --controller fully-learned")

@@ -10,7 +10,8 @@ from PIL import Image
 from quadrl import controllers
 from quadrl.cli import main
 from quadrl.envs import WaypointEnv
-from quadrl.render import render_flight, write_gif
+from quadrl.envs.render import write_gif
+from quadrl.eval.render import render_flight
 
 
 def expected_frames(steps: int, stride: int) -> int:

@@ -10,10 +10,8 @@ import copy
 
 from torch.nn import functional as F
 
-from quadrl.rl.sac import (
-    LOG_SIGMA_MAX, LOG_SIGMA_MIN, SAC, Actor, Critic, ReplayBuffer, SACConfig, TwinCritic, polyak_update, preset,
-    resolve_device, squashed_log_prob,
-)
+from quadrl.policy.actor import LOG_SIGMA_MAX, LOG_SIGMA_MIN, Actor, squashed_log_prob
+from quadrl.rl.sac import SAC, Critic, ReplayBuffer, SACConfig, TwinCritic, polyak_update, preset, resolve_device
 
 
 def test_squashed_log_prob_matches_a_monte_carlo_density():

@@ -114,7 +114,8 @@ LEARN = SACConfig(preset="test-learn", episodes=280, num_envs=16, hidden=(64, 64
 def test_two_runs_and_selection(tmp_path, backend):
     if backend == "ray":
         pytest.importorskip("ray")
-    from quadrl.rl.runs import run_all, select_best
+    from quadrl.pipeline.selection import select_best
+    from quadrl.rl.runs import run_all
 
     config = TrainConfig("fully-learned", replace(TINY, episodes=8), seed=5, test_every=100, checkpoint_every=100)
     policies = run_all(config, 2, tmp_path, backend=backend, workers=2)
@@ -144,7 +145,7 @@ def test_velocity_gains_only_for_the_cascade(capsys):
 
 
 def test_selection_rule_breaks_ties_by_completion_time():
-    from quadrl.rl.runs import best_run
+    from quadrl.pipeline.selection import best_run
 
     assert best_run([0.76, 0.96, 0.96, 0.93], [8.0, 11.6, 8.2, 7.0]) == 2  # the tie goes to the faster course
     assert best_run([0.5, 0.5], [9.0, 9.0]) == 0  # a full tie: the first run

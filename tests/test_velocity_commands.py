@@ -4,8 +4,11 @@ import gymnasium
 import numpy as np
 import pytest
 
-from quadrl.controllers.velocity_commands import VelocityCommandEnv, VelocityCommandVectorEnv
+from quadrl.controllers.base import Targets
+from quadrl.controllers.learned import LearnedController
+from quadrl.controllers.velocity_commands import velocity_to_motors
 from quadrl.envs import WaypointVectorEnv
+from quadrl.envs.wrappers import VelocityCommandEnv, VelocityCommandVectorEnv
 
 FIXED_AT_ORIGIN = {"vehicle": {"d": 10.0, "r": 0.1, "L": 0.3, "m": 1.2}, "position": [-1.0, 0.0, 0.0], "euler": [0.0, 0.0, 0.0]}
 
@@ -49,3 +52,46 @@ def test_vector_velocity_env_resets_the_pid_of_restarting_vehicles():
     if flying.size:
         assert np.all(venv.pid.velocity[0].integral[flying] != 0.0)
     assert np.all(np.isfinite(obs))
+
+
+class _MotorRecorder(gymnasium.vector.VectorWrapper):
+    """Keeps the motor commands that reach the environment."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.motors = []
+
+    def step(self, actions):
+        self.motors.append(np.array(actions, copy=True))
+        return self.env.step(actions)
+
+
+@pytest.mark.parametrize("disturbances", [False, True])
+def test_training_wrapper_and_evaluated_cascade_give_identical_motor_commands(disturbances, monkeypatch):
+    """One velocity-action-to-motors path: on the same flight, the cascade environment SAC trains
+    in and the cascade controller the protocol flies turn the same velocity actions (those the
+    shipped policy chose) into the same motors, bit for bit, noisy observations too."""
+    import quadrl.controllers.learned as learned
+
+    chosen = []
+
+    def recording(pid, obs, action, targets):
+        chosen.append(np.array(action, copy=True))
+        return velocity_to_motors(pid, obs, action, targets)
+
+    monkeypatch.setattr(learned, "velocity_to_motors", recording)
+    n = 5
+    controller = LearnedController("cascade")
+    recorder = _MotorRecorder(WaypointVectorEnv(n, mode="train", disturbances=disturbances))
+    env = VelocityCommandVectorEnv(recorder, controller.pid.gains)
+    core = env.core
+    obs, _ = env.reset(seed=3)
+    controller.reset(n, core.dt)
+    for step in range(150):
+        targets = Targets(core.target_position.copy(), core.target_yaw.copy(), np.full(n, step == 0))
+        evaluated = controller.act(obs, targets)
+        obs, _, terminated, truncated, _ = env.step(chosen[-1])
+        np.testing.assert_array_equal(recorder.motors[-1], evaluated)
+        if (terminated | truncated).any():
+            break
+    assert step > 100 and len(chosen) == step + 1  # a real flight, every step through the one function

@@ -69,6 +69,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+INTEGRAL_HELP = ("learned controllers: fly the network alone, as the paper does, without the position integral that "
+                 "removes its steady-state offset (default: with it)")
 POLICY_HELP = ("a policy file of `quadrl train` (policy.safetensors) for a learned controller (fully-learned, fixed, "
                "cascade); refused for the others (default: the controller's shipped policy)")
 GAINS_HELP = ("a gains file of `quadrl tune` or a shipped name (paper-pose, ...) for pose-pid or velocity-pid, or for "
@@ -80,11 +82,12 @@ def validate_controller_files(args: argparse.Namespace) -> None:
     """--policy and --gains: refused where the controller has no such file, and the files
     loaded now, so that a missing, empty or foreign one fails in one line before any work."""
     args.loaded_controller = None
-    if args.policy is None and args.gains is None:
+    integral = not getattr(args, "no_integral", False)
+    if args.policy is None and args.gains is None and integral:
         return
     from quadrl.eval.stress import load_controller
 
-    args.loaded_controller = load_controller(args.controller, args.policy, args.gains)
+    args.loaded_controller = load_controller(args.controller, args.policy, args.gains, integral=integral)
 
 
 def _input_path(option: str, value):
@@ -192,7 +195,8 @@ def validate_train(args: argparse.Namespace) -> None:
 def cmd_train(args: argparse.Namespace) -> int:
     out = checks.output_dir("--out", Path("results") / "train" / f"{args.controller}-{args.preset}") if args.out is None else args.out
 
-    from quadrl.rl.runs import run_all, select_best
+    from quadrl.pipeline.selection import select_best
+    from quadrl.rl.runs import run_all
     from quadrl.rl.sac import preset
     from quadrl.rl.train import TrainConfig, train
 
@@ -269,7 +273,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from quadrl import controllers
-    from quadrl.render import render_flight, write_gif
+    from quadrl.envs.render import write_gif
+    from quadrl.eval.render import render_flight
 
     controller = getattr(args, "loaded_controller", None) or controllers.load(args.controller)
     frames, row = render_flight(controller, args.task, seed=args.seed, fps=args.fps, disturbances=args.disturbances,
@@ -300,7 +305,7 @@ def _arg(parser: argparse.ArgumentParser, *flags: str, check: checks.Check | Non
 def cmd_export(args: argparse.Namespace) -> int:
     from quadrl.deploy import export
 
-    written = export(args.controller, args.format, args.out, policy=args.policy)
+    written = export(args.controller, args.format, args.out, policy=args.policy, integral=not args.no_integral)
     print(f"exported {args.controller} ({args.policy or 'shipped policy'}) as {args.format}: wrote "
           + " and ".join(str(p) for p in written))
     return 0
@@ -338,6 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
               "inertia_scale=0.5, payload=0.6; on top of the paper's pair when disturbances are on")
     _arg(ev, "--policy", default=None, metavar="PATH", check=_input_path, help=POLICY_HELP)
     _arg(ev, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
+    _arg(ev, "--no-integral", action="store_true", help=INTEGRAL_HELP)
     _arg(ev, "--trajectories", action="store_true", help="also write every flight's trajectory (trajectories.npz)")
     _arg(ev, "--out", default=None, check=checks.output_dir,
          help="output folder, created if missing (default results/evaluate/CONTROLLER-TASK[-disturbed])")
@@ -430,6 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(rd, "--size", type=int, default=480, check=checks.integer(64, 2048), help="frame size in pixels, 64 to 2048 (default %(default)s)")
     _arg(rd, "--policy", default=None, metavar="PATH", check=_input_path, help=POLICY_HELP)
     _arg(rd, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
+    _arg(rd, "--no-integral", action="store_true", help=INTEGRAL_HELP)
     _arg(rd, "--out", default="flight.gif", check=checks.output_file, help="GIF to write, its folder created if missing (default %(default)s)")
     rd.set_defaults(func=cmd_render, validate=validate_controller_files)
 
@@ -466,15 +473,20 @@ def build_parser() -> argparse.ArgumentParser:
     from quadrl import deploy
 
     ex = sub.add_parser("export", help="write a learned controller's policy as ONNX, dependency-free C or safetensors",
-                        description="Export a learned controller for deployment: ONNX (obs float32 [N, 12] -> action "
-                                    "float32 [N, 4], provenance in its metadata) or a C99 .h/.c pair (no allocation, "
-                                    "only math.h; the cascade with its velocity PID) or a "
-                                    "safetensors policy file (quadrl's own format; converts a legacy .pt). Same input, same bytes.")
+                        description="Export a learned controller for deployment, as quadrl flies it (with its position "
+                                    "integral unless --no-integral): ONNX (obs float32 [N, 12] and the integral state float64 "
+                                    "[N, 3] -> action float32 [N, 4] and the next state; provenance in its metadata) or a C99 "
+                                    ".h/.c pair (no allocation, only math.h; the integral in its state struct; the cascade with "
+                                    "its velocity PID) or a safetensors policy file (quadrl's own format, the network alone; "
+                                    "converts a legacy .pt). Same input, same bytes.")
     ex.add_argument("--controller", required=True, choices=deploy.EXPORTABLE,
                     help=f"learned controller to export, one of {', '.join(deploy.EXPORTABLE)} (required)")
     ex.add_argument("--policy", default=None, help="policy file (default: the controller's shipped policy)")
     ex.add_argument("--format", required=True, choices=deploy.FORMATS,
-                    help="onnx (obs [N, 12] -> action [N, 4]), c (a C99 .h/.c pair) or safetensors (required)")
+                    help="onnx (obs [N, 12], state [N, 3] -> action [N, 4], state_out), c (a C99 .h/.c pair) or safetensors (required)")
+    ex.add_argument("--no-integral", action="store_true",
+                    help="onnx and c: the network alone, as the paper flies it (obs [N, 12] -> action [N, 4]), without the "
+                         "position integral (default: with it)")
     ex.add_argument("--out", required=True, help="onnx: the .onnx file; c: NAME.c (NAME.h is written beside it); "
                                                  "safetensors: NAME.safetensors")
     ex.set_defaults(func=cmd_export)

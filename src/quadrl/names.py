@@ -30,7 +30,7 @@ LEARNED_CONTROLLERS = ("fully-learned", "fixed", "cascade")
 REPORT_CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
 """What ``quadrl reproduce`` compares, in the paper's order (``quadrl.report.experiments.CONTROLLERS``)."""
 
-SAC_PRESETS = ("fast", "paper")
+SAC_PRESETS = ("fast", "paper", "quick")
 """SAC hyperparameter presets (``quadrl.rl.sac.PRESETS``, sorted)."""
 
 BACKENDS = ("local", "ray")

@@ -3,7 +3,7 @@
 ``fully-learned`` and ``fixed`` map the observation straight to the four motors; ``cascade``
 maps it to velocity setpoints that the velocity PID turns into motor commands (paper 3.1).
 Policies are the ``policy.safetensors`` files ``quadrl train`` writes (format in
-:mod:`quadrl.rl.policy_file`: tensors and a JSON header, nothing that runs code); the shipped
+:mod:`quadrl.policy.file`: tensors and a JSON header, nothing that runs code); the shipped
 ones live in ``quadrl/data/policies``.
 
 A row's action does not depend on the batch it is computed in: see :data:`INFERENCE_BLOCK`.
@@ -19,10 +19,11 @@ import torch
 
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.controllers.gains import PIDGains, gains_from_dict
+from quadrl.controllers.position_integral import PositionIntegral
 from quadrl.controllers.pose_pid import VelocityPID
-from quadrl.controllers.velocity_commands import velocity_setpoints
-from quadrl.rl.policy_file import ACT_DIM, OBS_DIM, SUFFIX, as_policy_path, load_policy
-from quadrl.rl.sac import Actor
+from quadrl.controllers.velocity_commands import velocity_to_motors
+from quadrl.policy.actor import Actor
+from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
 
 LEARNED = ("fully-learned", "fixed", "cascade")
 
@@ -45,7 +46,7 @@ def load_actor(path: str | Path, controller: str | None = None) -> tuple[Actor, 
     """The actor of a policy file and the file's metadata. ``controller``: refuse a policy
     trained for another one. ``ValueError`` (one line) for a missing, damaged or foreign file."""
     state, metadata = load_policy(path, controller)
-    actor = Actor(OBS_DIM, ACT_DIM, tuple(metadata["hidden"]))
+    actor = Actor(metadata["obs_dim"], ACT_DIM, tuple(metadata["hidden"]))
     actor.load_state_dict(state)
     actor.eval()
     actor.requires_grad_(False)
@@ -75,26 +76,35 @@ def blocked_deterministic(actor: Actor, obs: np.ndarray, block: int = INFERENCE_
 
 
 class LearnedController:
-    """A trained actor as a batch controller."""
+    """A trained actor as a batch controller.
 
-    def __init__(self, name: str = "fully-learned", policy: str | Path | None = None):
+    ``integral`` (default True): the policy reads the target shifted by the integral of its
+    position error (:mod:`quadrl.controllers.position_integral`), which removes the steady-state
+    offset a static policy holds on vehicles other than the fixed one. False flies the network
+    alone, as the paper does."""
+
+    def __init__(self, name: str = "fully-learned", policy: str | Path | None = None, integral: bool = True):
         if name not in LEARNED:
             raise ValueError(f"learned controller {name!r} must be one of {LEARNED}")
+        if not isinstance(integral, (bool, np.bool_)):
+            raise ValueError(f"integral = {integral!r} must be True or False")
         self.name = name
         path = shipped_policy_path(name) if policy is None else as_policy_path(policy)
         self.actor, self.metadata = load_actor(path, name)
         self.pid = VelocityPID(_trained_gains(self.metadata, path)) if name == "cascade" else None
+        self.use_integral = bool(integral)
+        self.integral: PositionIntegral | None = None
         self.n: int | None = None
 
     def reset(self, n: int, dt: float) -> None:
         self.n = n
+        self.integral = PositionIntegral(n, dt) if self.use_integral else None
         if self.pid is not None:
             self.pid.reset(n, dt)
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         obs = check_observations(obs, self.n, self.name)
-        action = blocked_deterministic(self.actor, obs)
+        action = blocked_deterministic(self.actor, obs if self.integral is None else self.integral.shift(obs))
         if self.pid is None:
             return action
-        velocity, yaw_rate = velocity_setpoints(action)
-        return self.pid.track(obs, velocity, yaw_rate, targets)
+        return velocity_to_motors(self.pid, obs, action, targets)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadrl.controllers.base import Targets
-from quadrl.envs.observation import BODY_RATES, BODY_VEL, E_POS, E_PSI, PHI, THETA
+from quadrl.envs.observation import BODY_RATES, BODY_VEL, E_POS, E_PSI, PHI, THETA, wrap_angles
 from quadrl.sim.state import rotate_body_to_world
 
 ALLOCATION = np.array(
@@ -34,11 +34,6 @@ INTEGRAL_LIMIT = 1.0
 MAX_TILT_SETPOINT_RAD = np.radians(30.0)
 """Largest roll or pitch setpoint the outer loops may ask for [chosen: ArduCopter's ANGLE_MAX
 default of 30 degrees]."""
-
-
-def wrap(angle):
-    """Wrap angles (rad) to [-pi, pi)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def check_batch(name: str, value, shape: tuple[int, ...], controller: str, dtype=np.float64) -> np.ndarray:
@@ -117,7 +112,7 @@ class Estimate:
 
 def estimate(obs: np.ndarray, target_position: np.ndarray, target_yaw: np.ndarray) -> Estimate:
     obs = np.asarray(obs, dtype=np.float64)
-    yaw = wrap(obs[:, E_PSI] + target_yaw)
+    yaw = wrap_angles(obs[:, E_PSI] + target_yaw)
     euler = np.stack([obs[:, PHI], obs[:, THETA], yaw], axis=1)
     velocity = rotate_body_to_world(euler, obs[:, BODY_VEL])
     return Estimate(obs[:, E_POS] + target_position, velocity, obs[:, PHI], obs[:, THETA], yaw, obs[:, BODY_RATES])

@@ -31,8 +31,8 @@ from quadrl.controllers.pid import (
     check_targets,
     estimate,
     tilt_setpoints,
-    wrap,
 )
+from quadrl.envs.observation import wrap_angles
 
 
 def _as_gains(gains: PIDGains | str | os.PathLike | None, kind: str, default: str) -> PIDGains:
@@ -108,7 +108,7 @@ class PosePID:
         changed = np.asarray(targets.changed, dtype=bool)
         start = np.concatenate([est.position, est.yaw[:, None]], axis=1)
         # Yaw goes the short way round.
-        goal_yaw = est.yaw + wrap(targets.yaw - est.yaw)
+        goal_yaw = est.yaw + wrap_angles(targets.yaw - est.yaw)
         goal = np.concatenate([targets.position, goal_yaw[:, None]], axis=1)
         new = TrapezoidalTrajectory(start, goal, self.gains.T_e, self.gains.r_t)
         if self.trajectory is None:
@@ -130,7 +130,7 @@ class PosePID:
         position_error = reference[:, :3] - est.position
         velocity_error = reference_rate[:, :3] - est.velocity
         command = np.stack([pid(position_error[:, k], velocity_error[:, k], self.dt) for k, pid in enumerate(self.position)], axis=1)
-        yaw_cmd = self.yaw(wrap(reference[:, 3] - est.yaw), reference_rate[:, 3] - est.rates[:, 2], self.dt)
+        yaw_cmd = self.yaw(wrap_angles(reference[:, 3] - est.yaw), reference_rate[:, 3] - est.rates[:, 2], self.dt)
         return _to_motors(command, yaw_cmd, self.attitude, est, self.dt, self.name)
 
 

@@ -26,7 +26,7 @@ import importlib.util
 import numpy as np
 
 from quadrl.controllers.base import Targets, check_observations
-from quadrl.envs.observation import ATTITUDE, BODY_RATES, BODY_VEL, E_POS, E_PSI
+from quadrl.envs.observation import BODY_RATES, BODY_VEL, E_POS, EULER_ERROR
 
 INSTALL_HINT = "RAPTOR needs the optional extra: pip install 'quadrl[peers]' (PyPI foundation-policy)"
 
@@ -53,7 +53,7 @@ def rotation_matrices(euler: np.ndarray) -> np.ndarray:
 
 def raptor_observation(obs: np.ndarray, previous_action: np.ndarray) -> np.ndarray:
     """Our ``(N, 12)`` observations and RAPTOR's previous actions ``(N, 4)`` -> its ``(N, 22)`` inputs."""
-    euler = np.concatenate([obs[:, ATTITUDE], obs[:, E_PSI : E_PSI + 1]], axis=1)
+    euler = obs[:, EULER_ERROR]
     rot = rotation_matrices(euler)
     q = FRAME_YAW
     velocity_world = np.einsum("nij,nj->ni", rot, obs[:, BODY_VEL])

@@ -1,8 +1,15 @@
 """Deploying a learned controller: ``export(controller, fmt, out)`` writes its policy as an ONNX
 model, as a dependency-free C99 ``.h``/``.c`` pair (the cascade with its velocity PID), or as a
-safetensors policy file (the project's own format, :mod:`quadrl.rl.policy_file`; this converts a
+safetensors policy file (the project's own format, :mod:`quadrl.policy.file`; this converts a
 legacy ``.pt`` policy), the same bytes for the same input. ``quadrl export`` is this function on
 the command line.
+
+Every export takes SPEC 3's 12 values and flies what ``quadrl.controllers.load(controller)``
+flies: by default the network with the position integral outside it
+(:mod:`quadrl.controllers.position_integral`), which the ONNX and C exports keep as their state
+(:mod:`quadrl.deploy.onnx_export`, :mod:`quadrl.deploy.c_export`); ``integral=False`` exports the
+network alone (``load(controller, integral=False)``, the paper's controller). A C export of the
+default can also be built without it (``-DQUADRL_POLICY_NO_INTEGRAL``).
 
 Importing this package is cheap (no torch, no onnx): the CLI reads its choices from here.
 """
@@ -49,19 +56,28 @@ def check_writable(path: str | Path) -> None:
         raise ValueError(f"output {path} cannot be written: no write permission in {parent}")
 
 
-def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None = None) -> list[Path]:
+def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None = None,
+           integral: bool = True) -> list[Path]:
     """Export ``controller``'s policy (``policy``: a policy file; default the shipped one) as
-    ``fmt`` to ``out``; returns the files written. The output paths are checked before the
-    policy is read, so a bad ``out`` fails at once."""
+    ``fmt`` to ``out``; returns the files written. ``integral`` (ONNX and C): with the position
+    integral (default) or the network alone; a safetensors policy file holds only the network
+    (the integral is chosen where it is loaded), so it refuses ``integral=False`` rather than
+    pretend to store it. The output paths are checked before the policy is read, so a bad
+    ``out`` fails at once."""
     if controller not in EXPORTABLE:
         raise ValueError(f"controller {controller!r} cannot be exported; choose one of {list(EXPORTABLE)}")
+    if not isinstance(integral, bool):
+        raise ValueError(f"integral = {integral!r} must be True or False")
+    if fmt == "safetensors" and not integral:
+        raise ValueError("a safetensors policy file holds the network alone whatever integral says; fly it "
+                         "without the integral with quadrl.controllers.load(NAME, policy=PATH, integral=False)")
     paths = output_paths(fmt, out)
     for path in paths:
         check_writable(path)
 
     if fmt == "safetensors":
         from quadrl.deploy.policy import load_learned
-        from quadrl.rl.policy_file import save_policy
+        from quadrl.policy.file import save_policy
 
         learned, _ = load_learned(controller, policy)
         metadata = {k: v for k, v in learned.metadata.items() if k not in ("format", "version")}
@@ -71,7 +87,7 @@ def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None
     from quadrl.deploy.policy import read_policy
     from quadrl.io import atomic_write_bytes, atomic_write_text
 
-    exported = read_policy(controller, policy)
+    exported = read_policy(controller, policy, integral)
     if fmt == "onnx":
         from quadrl.deploy.onnx_export import to_onnx
 

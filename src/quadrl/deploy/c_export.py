@@ -25,9 +25,31 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   setpoints are world-frame), so it takes the target yaw: ``quadrl_policy_act_target(s, obs,
   target_yaw, action)``; ``quadrl_policy_act`` is that with a target yaw of 0 (both paper tasks).
   The target position is not needed (the velocity PID reads no position).
+- The position integral (every learned controller flies with it by default,
+  :class:`quadrl.controllers.learned.LearnedController`; :class:`~quadrl.controllers.position_integral.PositionIntegral`)
+  is a member of ``quadrl_policy_state``, ``double position_integral[3]`` (m, world axes), zeroed
+  by ``quadrl_policy_reset``. ``quadrl_policy_act`` still takes the 12 values: at every call,
+  before the network, ``I <- clip(I + e K dt, -L, L)`` where ``|e| <= R`` (``e = obs[0..2]``,
+  in double; else only the clip), with ``dt = QUADRL_POLICY_DT_S`` (1/40 s; ``-D`` overrides it,
+  as for the cascade's PID); the network reads the observation with ``e`` replaced by
+  ``(float)(e + I)``; the cascade's velocity PID reads it unshifted. The double arithmetic is
+  numpy's (one rounding per operation, nothing contracted), so the integral is the Python one bit
+  for bit and the actions agree as the network does (tests/test_export_c.py); ``|e|^2`` is summed
+  ``(x^2 + y^2) + z^2``, as :class:`~quadrl.controllers.position_integral.PositionIntegral` sums
+  it. The export also defines
+  ``quadrl_policy_position_integral(s, out[3])``, ``quadrl_policy_integral_enabled()`` and
+  ``quadrl_policy_dt_s()``.
 
-Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) are printed from the
-Python modules that define them, so the two cannot drift apart.
+  Without it: ``-DQUADRL_POLICY_NO_INTEGRAL`` builds the same file as the network alone
+  (``quadrl.controllers.load(NAME, integral=False)``, the paper's controller; the state keeps a
+  zero integral, the interface is the same), and ``export(..., integral=False)`` writes a file
+  with no integral code, byte for byte the export of before the integral existed. A macro rather
+  than only an export option [chosen]: one file serves both controllers and the deployer picks at
+  build time, without quadrl at hand; the export option is there for ONNX, which has no build step.
+
+Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) and of the position
+integral (gain, radius, limit) are printed from the Python modules that define them, so the two
+cannot drift apart.
 """
 
 from __future__ import annotations
@@ -45,11 +67,14 @@ import numpy as np
 from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT_RAD
+from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M)
 from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
-from quadrl.deploy.policy import ACTION_SIZE, OBS_SIZE, ExportedPolicy
+from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy
 
-CONTROL_DT_S = 1.0 / 40.0
-"""Control period the cascade's velocity PID integrates and differentiates with [SPEC 5: 40 Hz]."""
+__all__ = ["CFLAGS", "CONTROL_DT_S", "CController", "CPolicy", "c_double", "c_float", "c_paths", "compile_shared", "to_c"]
+# CONTROL_DT_S (from quadrl.deploy.policy): the period the cascade's velocity PID and the position
+# integral are stepped with [SPEC 5: 40 Hz].
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror")
 """The flags the generated code is tested with (it compiles warning-free under them)."""
 _STEM = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]*$")
@@ -207,14 +232,15 @@ def _pid_code(policy: ExportedPolicy) -> str:
         "",
         "void quadrl_policy_act_target(quadrl_policy_state *s, const float obs[12], float target_yaw, float action[4])",
         "{",
-        "    float net[4];",
+        *(["    float in[12], net[4];"] if policy.integral else ["    float net[4];"]),
         "    double sp[4], v[3], command[3], delta[4], a[4], accel[3], yaw_accel, yaw_rate;",
         "    double roll = obs[4], pitch = obs[5], yaw = wrap_angle((double)obs[3] + (double)target_yaw);",
         "    double x = obs[6], y = obs[7], z = obs[8];",
         "    double cr = cos(roll), cp = cos(pitch), cy = cos(yaw), sr = sin(roll), sp_ = sin(pitch), sy = sin(yaw);",
         "    double forward, left, roll_sp, pitch_sp;",
         "    int k;",
-        "    quadrl_policy_network(obs, net);",
+        *(["    position_integral_input(s, obs, in); /* the network reads the shifted error; the PID below, obs */",
+           "    quadrl_policy_network(in, net);"] if policy.integral else ["    quadrl_policy_network(obs, net);"]),
         "    for (k = 0; k < 4; ++k) sp[k] = clip((double)net[k], -1.0, 1.0);",
         "    for (k = 0; k < 3; ++k) sp[k] *= VELOCITY_SCALE_M_S;",
         "    sp[3] *= YAW_RATE_SCALE_RAD_S;",
@@ -259,25 +285,118 @@ def _pid_code(policy: ExportedPolicy) -> str:
         "    for (k = 0; k < 6; ++k) s->integral[k] = 0.0;",
         "    for (k = 0; k < 3; ++k) s->previous_velocity[k] = 0.0;",
         "    s->previous_yaw_rate = 0.0;",
+        *(["    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"] if policy.integral else []),
         "    s->steps = 0;",
         "}",
         "",
     ])
 
 
-def _motor_code() -> str:
+def _motor_code(policy: ExportedPolicy) -> str:
+    if not policy.integral:
+        return "\n".join([
+            "void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4])",
+            "{",
+            "    quadrl_policy_network(obs, action);",
+            "    s->steps += 1;",
+            "}",
+            "",
+            "void quadrl_policy_reset(quadrl_policy_state *s)",
+            "{",
+            "    s->steps = 0;",
+            "}",
+            "",
+        ])
     return "\n".join([
         "void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4])",
         "{",
-        "    quadrl_policy_network(obs, action);",
+        "    float in[12];",
+        "    position_integral_input(s, obs, in); /* first: the network reads this step's integral */",
+        "    quadrl_policy_network(in, action);",
         "    s->steps += 1;",
         "}",
         "",
         "void quadrl_policy_reset(quadrl_policy_state *s)",
         "{",
+        "    int k;",
+        "    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;",
         "    s->steps = 0;",
         "}",
         "",
+    ])
+
+
+def _integral_code() -> str:
+    """The position integral [quadrl.controllers.position_integral.PositionIntegral], in double
+    as numpy computes it: the step ``e * (K * dt)`` added where ``|e| <= R`` (0.0 elsewhere),
+    then clipped; the network's input is the observation with ``e`` replaced by ``(float)(e + I)``."""
+    return "\n".join([
+        "/* Position integral (quadrl.controllers.position_integral.PositionIntegral), in double as in Python:",
+        " * I <- clip(I + e K dt, -L, L), the step only where |e| <= R (e = obs[0..2]), from I = 0 at the",
+        " * reset; then in = obs with in[0..2] = (float)(e + I): what the network reads. */",
+        "static void position_integral_input(quadrl_policy_state *s, const float obs[12], float in[12])",
+        "{",
+        "    int k;",
+        "#ifndef QUADRL_POLICY_NO_INTEGRAL",
+        "    const double e[3] = {obs[0], obs[1], obs[2]};",
+        "    const double gain_dt = QUADRL_POLICY_POSITION_INTEGRAL_GAIN * QUADRL_POLICY_DT_S;",
+        "    const int inside = sqrt((e[0] * e[0] + e[1] * e[1]) + e[2] * e[2]) <= QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M;",
+        "    for (k = 0; k < 3; ++k) {",
+        "        double v = s->position_integral[k] + (inside ? e[k] * gain_dt : 0.0);",
+        "        if (v > QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M) v = QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M;",
+        "        else if (v < -QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M) v = -QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M;",
+        "        s->position_integral[k] = v;",
+        "        in[k] = (float)(e[k] + v);",
+        "    }",
+        "#else /* the network alone: I stays 0 */",
+        "    (void)s;",
+        "    for (k = 0; k < 3; ++k) in[k] = obs[k];",
+        "#endif",
+        f"    for (k = 3; k < {OBS_SIZE}; ++k) in[k] = obs[k];",
+        "}",
+        "",
+        "void quadrl_policy_position_integral(const quadrl_policy_state *s, double out[3])",
+        "{",
+        "    int k;",
+        "    for (k = 0; k < 3; ++k) out[k] = s->position_integral[k];",
+        "}",
+        "",
+        "int quadrl_policy_integral_enabled(void)",
+        "{",
+        "#ifndef QUADRL_POLICY_NO_INTEGRAL",
+        "    return 1;",
+        "#else",
+        "    return 0;",
+        "#endif",
+        "}",
+        "",
+        "double quadrl_policy_dt_s(void)",
+        "{",
+        "    return QUADRL_POLICY_DT_S;",
+        "}",
+        "",
+    ])
+
+
+def _integral_doc(cascade: bool) -> str:
+    """The header's account of the position integral, from the Python constants."""
+    return "\n".join([
+        "",
+        "Position integral (quadrl.controllers.position_integral.PositionIntegral; every learned",
+        "controller flies with it by default): the state keeps I = s->position_integral[0..2] (double,",
+        "m, world axes), 0 after quadrl_policy_reset. At every quadrl_policy_act, before the network:",
+        "    e = obs[0..2] (in double);  if |e| <= R:  I <- I + e * (K * dt);  then I <- clip(I, -L, L)",
+        "and the network reads obs with obs[0..2] replaced by (float)(e + I)"
+        + (" (the velocity PID reads obs unshifted)." if cascade else "."),
+        f"K = {POSITION_INTEGRAL_GAIN!r} 1/s, R = {POSITION_INTEGRAL_RADIUS_M!r} m, L = {POSITION_INTEGRAL_LIMIT_M!r} m, "
+        f"dt = QUADRL_POLICY_DT_S ({CONTROL_DT_S!r} s by default:",
+        "call quadrl_policy_act at that rate, or compile with -DQUADRL_POLICY_DT_S=<your period>).",
+        "The integral holds the vehicle's offset, not the target's: keep it across target changes",
+        "(waypoints) and reset only at the start of a flight. In double, one rounding per operation,",
+        "as the Python one (|e|^2 summed (x^2 + y^2) + z^2); compile without contraction of a * b + c",
+        "(ISO C mode such as -std=c99, as tested; not -ffast-math) for the same bits.",
+        "-DQUADRL_POLICY_NO_INTEGRAL flies the network alone (quadrl.controllers.load(NAME,",
+        "integral=False), the paper's controller): I then stays 0.",
     ])
 
 
@@ -286,6 +405,8 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
     if not _STEM.match(stem):
         raise ValueError(f"C file name {stem!r} must be letters, digits, '_', '.' or '-', starting with a letter or '_'")
     cascade = policy.velocity_gains is not None
+    integral = policy.integral
+    stepped = cascade or integral  # code that needs the control period
     provenance = policy.provenance
     guard = _guard(stem)
     state_members = ["    unsigned long steps; /* calls of quadrl_policy_act since the last reset */"]
@@ -295,6 +416,8 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
             "    double previous_velocity[3]; /* world-frame velocity at the previous step (m/s) */",
             "    double previous_yaw_rate; /* body yaw rate at the previous step (rad/s) */",
         ]
+    if integral:
+        state_members += ["    double position_integral[3]; /* I (m, world axes): the network reads e + I (see above) */"]
     action_doc = (
         ["action: 4 normalized motor speeds a_i in [-1, 1] of the plus frame, motor 1 on body +y,",
          "2 on -x, 3 on -y, 4 on +x (torques L (T1 - T3), L (T2 - T4), b (T1 - T2 + T3 - T4));",
@@ -324,6 +447,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         *([" * The velocity PID runs at QUADRL_POLICY_DT_S (1/40 s) and needs the target yaw: call",
            " * quadrl_policy_act_target(s, obs, target_yaw, action); quadrl_policy_act assumes target yaw 0."]
           if cascade else []),
+        *(_comment_lines(_integral_doc(cascade)) if integral else []),
         " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
         " *",
         " * Provenance:",
@@ -342,7 +466,12 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         f'#define QUADRL_POLICY_SHA256 "{provenance["policy_sha256"]}"',
         *(["#ifndef QUADRL_POLICY_DT_S",
            f"#define QUADRL_POLICY_DT_S {c_double(CONTROL_DT_S)} /* control period (s), 40 Hz [SPEC 5] */",
-           "#endif"] if cascade else []),
+           "#endif"] if stepped else []),
+        *(["/* The position integral's constants (quadrl.controllers.position_integral); see above. */",
+           f"#define QUADRL_POLICY_POSITION_INTEGRAL_GAIN {c_double(POSITION_INTEGRAL_GAIN)} /* K (1/s) */",
+           f"#define QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M {c_double(POSITION_INTEGRAL_RADIUS_M)} /* R (m) */",
+           f"#define QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M {c_double(POSITION_INTEGRAL_LIMIT_M)} /* L (m) */"]
+          if integral else []),
         "",
         "typedef struct {",
         *state_members,
@@ -357,6 +486,12 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
           if cascade else []),
         "/* The policy network alone (stateless): tanh of the actor's mean. */",
         "void quadrl_policy_network(const float obs[12], float out[4]);",
+        *(["/* The position integral I after the last quadrl_policy_act (m). */",
+           "void quadrl_policy_position_integral(const quadrl_policy_state *s, double out[3]);",
+           "/* 1, or 0 where built with -DQUADRL_POLICY_NO_INTEGRAL (the network alone). */",
+           "int quadrl_policy_integral_enabled(void);",
+           "/* QUADRL_POLICY_DT_S as compiled: the control period the integral is stepped with (s). */",
+           "double quadrl_policy_dt_s(void);"] if integral else []),
         "/* sizeof(quadrl_policy_state), for bindings that allocate it themselves. */",
         "int quadrl_policy_state_bytes(void);",
         "",
@@ -402,7 +537,8 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         "    return (int)sizeof(quadrl_policy_state);",
         "}",
         "",
-        _pid_code(policy) if cascade else _motor_code(),
+        *([_integral_code()] if integral else []),
+        _pid_code(policy) if cascade else _motor_code(policy),
     ])
     return header, source
 
@@ -451,6 +587,21 @@ class CPolicy:
         if self.has_target:
             lib.quadrl_policy_act_target.argtypes = [ptr, ptr, ctypes.c_float, ptr]
             lib.quadrl_policy_act_target.restype = None
+        self.carries_integral = hasattr(lib, "quadrl_policy_position_integral")
+        """The export has the position integral's code (it may be built without it)."""
+        self.has_integral = False
+        """The build flies the position integral (not -DQUADRL_POLICY_NO_INTEGRAL)."""
+        self.dt_s = CONTROL_DT_S if self.has_target else None
+        """The control period the state is stepped with, as compiled (None: the network alone)."""
+        if self.carries_integral:
+            lib.quadrl_policy_position_integral.argtypes = [ptr, ptr]
+            lib.quadrl_policy_position_integral.restype = None
+            lib.quadrl_policy_integral_enabled.argtypes = []
+            lib.quadrl_policy_integral_enabled.restype = ctypes.c_int
+            lib.quadrl_policy_dt_s.argtypes = []
+            lib.quadrl_policy_dt_s.restype = ctypes.c_double
+            self.has_integral = bool(lib.quadrl_policy_integral_enabled())
+            self.dt_s = float(lib.quadrl_policy_dt_s())
         self.reset(0)
 
     def reset(self, n: int) -> None:
@@ -468,6 +619,15 @@ class CPolicy:
         o, a = obs.ctypes.data, out.ctypes.data
         for i in range(obs.shape[0]):
             self.lib.quadrl_policy_network(o + 4 * OBS_SIZE * i, a + 4 * ACTION_SIZE * i)
+        return out
+
+    def integral(self) -> np.ndarray:
+        """``(N, 3)`` float64: each vehicle's position integral after the last step."""
+        if not self.carries_integral:
+            raise ValueError("this export is the network alone: it keeps no position integral")
+        out = np.empty((self.n, 3), np.float64)
+        for i, s in enumerate(self._state_ptrs):
+            self.lib.quadrl_policy_position_integral(s, out.ctypes.data + 24 * i)
         return out
 
     def act(self, obs: np.ndarray, target_yaw: np.ndarray | None = None) -> np.ndarray:
@@ -488,16 +648,18 @@ class CPolicy:
 
 
 class CController:
-    """A :class:`~quadrl.controllers.base.Controller` that flies a compiled C export (the whole
-    cascade runs in C: policy, velocity PID and allocation)."""
+    """A :class:`~quadrl.controllers.base.Controller` that flies a compiled C export (all of it
+    runs in C: the position integral, the policy, and the cascade's velocity PID and allocation)."""
 
     def __init__(self, library: str | Path, name: str = "exported (c)"):
         self.policy = CPolicy(library)
         self.name = name
 
     def reset(self, n: int, dt: float) -> None:
-        if self.policy.has_target and not math.isclose(dt, CONTROL_DT_S, rel_tol=1e-12):
-            raise ValueError(f"the C cascade runs its velocity PID at dt = {CONTROL_DT_S} s (40 Hz); got dt = {dt} s "
+        compiled = self.policy.dt_s
+        if (self.policy.has_target or self.policy.has_integral) and not math.isclose(dt, compiled, rel_tol=1e-12):
+            what = "runs its velocity PID" if self.policy.has_target else "steps its position integral"
+            raise ValueError(f"the C export {what} at dt = {compiled} s ({1.0 / compiled:g} Hz); got dt = {dt} s "
                              "(compile with -DQUADRL_POLICY_DT_S=... for another rate)")
         self.policy.reset(n)
 

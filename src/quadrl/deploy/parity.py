@@ -1,6 +1,8 @@
 """Inputs to check an export against the PyTorch controller it came from: observations that are
 random, at the edges (zeros, +-1e3, one component at a time), and recorded from real flights of
-the payload course (:func:`record_flights`, through the protocol's own :func:`fly_batch`).
+the payload course (:func:`record_flights`, through the protocol's own :func:`fly_batch`, with the
+position integral the controller kept at each step), and sequences that drive the position
+integral through its radius and into its clip (:func:`offset_sequences`).
 """
 
 from __future__ import annotations
@@ -10,7 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadrl.controllers.base import Controller, Targets
+from quadrl.controllers.position_integral import POSITION_INTEGRAL_RADIUS_M
 from quadrl.deploy.policy import OBS_SIZE
+from quadrl.envs.observation import E_POS
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 
 EDGE = 1e3
@@ -29,12 +33,15 @@ class Flights:
     """``(T, N, 4)`` the controller's motor actions."""
     rows: list[dict]
     """The protocol's per-test rows."""
+    integral: np.ndarray | None = None
+    """``(T, N, 3)`` float64: the controller's position integral after each step (None for a
+    controller without one)."""
 
 
 class _Recorder:
     def __init__(self, inner: Controller):
         self.inner, self.name = inner, inner.name
-        self.obs, self.yaw, self.actions = [], [], []
+        self.obs, self.yaw, self.actions, self.integral = [], [], [], []
 
     def reset(self, n: int, dt: float) -> None:
         self.inner.reset(n, dt)
@@ -44,17 +51,21 @@ class _Recorder:
         self.obs.append(np.array(obs, dtype=np.float32))
         self.yaw.append(np.array(targets.yaw, dtype=np.float64))
         self.actions.append(np.array(action, dtype=np.float32))
+        integral = getattr(self.inner, "integral", None)  # LearnedController's PositionIntegral
+        if integral is not None and hasattr(integral, "value"):
+            self.integral.append(integral.value.copy())
         return action
 
 
 def record_flights(controller: Controller, tests: int = 8, seed: int = 0) -> Flights:
     """Fly tests ``0 .. tests - 1`` of the payload course (with the paper's disturbances) and
-    record every step (vehicles that ended keep being stepped after their autoreset, as in
-    :func:`fly_batch`)."""
+    record every step (vehicles whose flight ended keep being stepped with a zero observation, as
+    in :func:`fly_batch`)."""
     recorder = _Recorder(controller)
     config = EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=seed)
     rows, _ = fly_batch(recorder, config, 0, tests)
-    return Flights(np.stack(recorder.obs), np.stack(recorder.yaw), np.stack(recorder.actions), rows)
+    integral = np.stack(recorder.integral) if recorder.integral else None
+    return Flights(np.stack(recorder.obs), np.stack(recorder.yaw), np.stack(recorder.actions), rows, integral)
 
 
 def synthetic_observations(n: int, seed: int = 0) -> np.ndarray:
@@ -89,3 +100,23 @@ def observation_set(flights: Flights, n: int = 10_000, recorded: int = 4000, see
     if len(flown) < recorded:
         raise ValueError(f"the flights recorded {len(flown)} observations; {recorded} were asked for")
     return np.concatenate([flown, synthetic_observations(n - recorded, seed)])
+
+
+def offset_sequences(steps: int = 600, n: int = 64, seed: int = 0) -> np.ndarray:
+    """``(steps, n, 12)`` float32 observations of flight size whose position error holds a
+    per-vehicle offset (norms from 0 to 1.5 times the integral's radius) plus a little noise, and
+    for a quarter of the vehicles swings in and out of the radius. With the defaults, at 40 Hz:
+    the integral of 42 of the 64 vehicles reaches its limit in some axis, 12 never integrate
+    (always outside the radius) and the condition switches for 18."""
+    rng = np.random.default_rng([seed, 2])
+    scale = np.array([0.5, 0.5, 0.5, np.pi / 2, 0.3, 0.3, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0])
+    obs = rng.normal(0.0, 1.0, (steps, n, OBS_SIZE)) * scale
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    offset = direction * np.linspace(0.0, 1.5 * POSITION_INTEGRAL_RADIUS_M, n)[:, None]
+    e = offset[None] + rng.normal(0.0, 0.01, (steps, n, 3))
+    swing = np.arange(n) % 4 == 3
+    t = np.arange(steps)[:, None, None]
+    e[:, swing] *= 1.0 + 0.8 * np.sin(2.0 * np.pi * t / 97.0)  # in and out of the radius
+    obs[..., E_POS] = e
+    return obs.astype(np.float32)

@@ -1,5 +1,6 @@
 """What an exporter writes, read once from a policy file: the deterministic network as plain
-float32 arrays, the cascade's velocity PID gains, and the provenance every exported file carries.
+float32 arrays, the cascade's velocity PID gains, whether the position integral flies with it, and
+the provenance every exported file carries.
 
 The network of a SAC actor [SPEC 7] at deployment is ``tanh(mean(body(obs)))``: the ReLU body
 and the linear mean head; the ``log_sigma`` head only shapes exploration and is left out. Each
@@ -7,6 +8,16 @@ layer is a :class:`Dense` (``y = act(W x + b)``). A stateful policy (an adaptive
 a history or a recurrent state) would add its own layer kind whose state is an explicit input
 and output of the exported function (ONNX ``state`` in, ``state_out`` out; in C a member of
 ``quadrl_policy_state``); the exporters only ever see this description, never the torch module.
+
+The position integral. A learned controller flies by default with the integral of its position
+error outside the network (:class:`quadrl.controllers.position_integral.PositionIntegral`, used by
+:class:`quadrl.controllers.learned.LearnedController`): the network reads the observation with its
+position error ``e`` replaced by ``e + I``. Its exports carry it (``integral=True``, the default of
+:func:`read_policy`) as the one piece of state they keep beside the cascade's PID: C a member of
+``quadrl_policy_state``, ONNX an explicit float64 ``state`` input and ``state_out`` output; the
+rule and constants they print come from :func:`integral_rule` and :func:`integral_constants`, that
+is from the Python constants. ``integral=False`` exports the network alone (``LearnedController(...,
+integral=False)``, the paper's controller): the files are those of before the integral existed.
 """
 
 from __future__ import annotations
@@ -21,9 +32,14 @@ import numpy as np
 
 from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
+from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M)
 from quadrl.deploy import EXPORTABLE
 
 OBS_SIZE = 12  # [SPEC 3]
+CONTROL_DT_S = 1.0 / 40.0
+"""Control period of an export's state: the cascade's velocity PID and the position integral are
+stepped with it [SPEC 5: 40 Hz, the rate the policies are flown at]."""
 ACTION_SIZE = 4  # [SPEC 3]
 
 ACTION_MEANING = {
@@ -37,6 +53,25 @@ OBSERVATION_MEANING = (
     "clipped to length 1 m), e_psi = wrap(psi - psi_target) to [-pi, pi) (rad), roll and pitch (rad, ZYX Euler), "
     "body-frame velocity (m/s, x forward, y left, z up), body rates (rad/s) (SPEC 3)"
 )
+
+
+def integral_rule(dt_s: float = CONTROL_DT_S) -> str:
+    """The position integral as the exports compute it, in words, with the constants of
+    :mod:`quadrl.controllers.position_integral` (as :class:`~quadrl.controllers.position_integral.PositionIntegral`)."""
+    return (f"I = (0, 0, 0) (m, world axes) at the start of every flight; at every control step, before the "
+            f"network reads the observation: e = obs[0:3] (the position error as given, after its 1 m clip), "
+            f"in float64; if |e| <= R: I <- I + e * (K * dt); then each entry I <- clip(I, -L, L); the network "
+            f"reads obs with obs[0:3] replaced by float32(e + I) (the cascade's velocity PID reads the unshifted "
+            f"obs). K = {POSITION_INTEGRAL_GAIN!r} 1/s, R = {POSITION_INTEGRAL_RADIUS_M!r} m, "
+            f"L = {POSITION_INTEGRAL_LIMIT_M!r} m, dt = the control period ({dt_s!r} s), |e| = sqrt((e_x^2 + e_y^2) "
+            f"+ e_z^2) (quadrl.controllers.position_integral.PositionIntegral)")
+
+
+def integral_constants(dt_s: float = CONTROL_DT_S) -> dict:
+    """The position integral's constants and rule, as the exports' metadata records them."""
+    return {"enabled": True, "gain_per_s": POSITION_INTEGRAL_GAIN, "radius_m": POSITION_INTEGRAL_RADIUS_M,
+            "limit_m": POSITION_INTEGRAL_LIMIT_M, "dt_s": dt_s, "precision": "float64",
+            "rule": integral_rule(dt_s)}
 
 
 @dataclass(frozen=True)
@@ -60,6 +95,9 @@ class ExportedPolicy:
     """The cascade's velocity PID (the gains the policy was trained with); None otherwise."""
     provenance: dict
     """Controller, policy file and its sha256, the policy file's metadata, quadrl version, commit."""
+    integral: bool = False
+    """The export flies the position integral (see the module doc); :func:`read_policy` sets it
+    (True by default, as ``LearnedController``); a bare description is the network alone."""
 
     def provenance_json(self) -> str:
         """The provenance as canonical JSON (sorted keys), the same bytes for the same input."""
@@ -92,7 +130,7 @@ def file_sha256(path: str | Path) -> str:
 
 
 def layers_of(actor) -> tuple[Dense, ...]:
-    """The deterministic network of a :class:`quadrl.rl.sac.Actor` as :class:`Dense` layers:
+    """The deterministic network of a :class:`quadrl.policy.actor.Actor` as :class:`Dense` layers:
     its body (Linear, ReLU, ...) then the mean head with ``tanh``."""
     from torch import nn
 
@@ -123,9 +161,9 @@ def layers_of(actor) -> tuple[Dense, ...]:
     return tuple(layers)
 
 
-def load_learned(controller: str, policy: str | Path | None = None):
+def load_learned(controller: str, policy: str | Path | None = None, integral: bool = True):
     """``(LearnedController, path)`` for ``policy`` (default: the shipped policy of
-    ``controller``): what ``quadrl.controllers.load(controller, policy=...)`` flies.
+    ``controller``): what ``quadrl.controllers.load(controller, policy=..., integral=...)`` flies.
 
     ``ValueError`` (one line) for an unknown controller, a missing, empty or unreadable file, and
     a policy trained for another controller."""
@@ -140,7 +178,7 @@ def load_learned(controller: str, policy: str | Path | None = None):
     if path.stat().st_size == 0:
         raise ValueError(f"policy file {path} is empty")
     try:
-        learned = LearnedController(controller, path)
+        learned = LearnedController(controller, path, integral=integral)
     except ValueError:
         raise
     except Exception as err:  # a file no loader can read: one line, not a traceback
@@ -152,12 +190,15 @@ def load_learned(controller: str, policy: str | Path | None = None):
     return learned, path
 
 
-def read_policy(controller: str, policy: str | Path | None = None) -> ExportedPolicy:
+def read_policy(controller: str, policy: str | Path | None = None, integral: bool = True) -> ExportedPolicy:
     """The :class:`ExportedPolicy` of ``policy`` (default: the shipped policy of ``controller``),
-    read through the controller that flies it (:func:`load_learned`, with its errors)."""
+    read through the controller that flies it (:func:`load_learned`, with its errors);
+    ``integral``: with the position integral (the default, as ``LearnedController``) or the
+    network alone. The provenance of an integral export says so (``position_integral``: its
+    constants and rule); that of a network-only one is as it was before the integral existed."""
     from quadrl.io import git_commit
 
-    learned, path = load_learned(controller, policy)
+    learned, path = load_learned(controller, policy, integral)
     metadata = {k: v for k, v in learned.metadata.items() if k != "actor"}
     gains = learned.pid.gains if learned.pid is not None else None
     provenance = {
@@ -173,4 +214,7 @@ def read_policy(controller: str, policy: str | Path | None = None) -> ExportedPo
     if gains is not None:
         provenance["velocity_gains"] = gains.to_dict()
         provenance["control_rate_hz"] = 40.0  # [SPEC 5] the velocity PID's dt is 1/40 s
-    return ExportedPolicy(controller, layers_of(learned.actor), gains, provenance)
+    if learned.use_integral:
+        provenance["position_integral"] = integral_constants()
+        provenance["control_rate_hz"] = 1.0 / CONTROL_DT_S
+    return ExportedPolicy(controller, layers_of(learned.actor), gains, provenance, learned.use_integral)

@@ -56,11 +56,11 @@ class QuadrotorEnv(gymnasium.Env):
 
     def render(self):
         """``rgb_array``: the vehicle, its trail and the waypoints as an ``(H, W, 3)`` uint8 array
-        (see :mod:`quadrl.render`); None without a render mode."""
+        (see :mod:`quadrl.envs.render`); None without a render mode."""
         if self.render_mode is None:
             return None
         if self._renderer is None:
-            from quadrl.render import FlightRenderer  # matplotlib only when rendering
+            from quadrl.envs.render import FlightRenderer  # matplotlib only when rendering
 
             self._renderer = FlightRenderer(self.core, 0)
         return self._renderer.frame()

@@ -24,6 +24,8 @@ import math
 import numba
 import numpy as np
 
+from quadrl.sim.state import POS, QUAT, RATES, STATE_SIZE, VEL
+
 E_X, E_Y, E_Z, E_PSI, PHI, THETA, U, V, W, P, Q, R = range(12)
 E_POS = slice(E_X, E_Z + 1)
 ATTITUDE = slice(PHI, THETA + 1)
@@ -33,20 +35,30 @@ OBS_SIZE = 12
 OBS_FLOAT_MAX = float(np.finfo(np.float32).max)
 """Observations are float32: a value beyond its range is as lost as NaN [derived: float32's largest finite value]."""
 OBS_NAMES = ("e_x", "e_y", "e_z", "e_psi", "phi", "theta", "u", "v", "w", "p", "q", "r")
+EULER_ERROR = (PHI, THETA, E_PSI)
+"""Roll, pitch and the yaw error: the ZYX Euler angles relative to the target's heading, in
+that order (``obs[:, EULER_ERROR]`` is ``(N, 3)``)."""
+_X, _VX, _QW, _P = POS.start, VEL.start, QUAT.start, RATES.start
+"""Where the simulator state's position, velocity, quaternion and body rates start (:mod:`quadrl.sim.state`)."""
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def wrap_angle(a):
-    """Wrap an angle (rad) to [-pi, pi)."""
+    """Wrap an angle (rad) to [-pi, pi) (inside the numba kernels; :func:`wrap_angles` outside)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def wrap_angles(angle) -> np.ndarray:
+    """:func:`wrap_angle` for NumPy arrays of any shape: angles (rad) wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 @numba.njit(cache=True, error_model="numpy")
 def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_abs, tilt_cos, max_abs_pos, finite):
     for i in range(state.shape[0]):
-        px, py, pz = state[i, 0], state[i, 1], state[i, 2]
-        vx, vy, vz = state[i, 3], state[i, 4], state[i, 5]
-        w, x, y, z = state[i, 6], state[i, 7], state[i, 8], state[i, 9]
+        px, py, pz = state[i, _X], state[i, _X + 1], state[i, _X + 2]
+        vx, vy, vz = state[i, _VX], state[i, _VX + 1], state[i, _VX + 2]
+        w, x, y, z = state[i, _QW], state[i, _QW + 1], state[i, _QW + 2], state[i, _QW + 3]
         roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
         sinp = 2.0 * (w * y - z * x)
         sinp = min(1.0, max(-1.0, sinp))
@@ -66,18 +78,18 @@ def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_ab
         ey = py - target_pos[i, 1]
         ez = pz - target_pos[i, 2]
         epsi = wrap_angle(yaw - target_yaw[i])
-        obs[i, 0] = ex
-        obs[i, 1] = ey
-        obs[i, 2] = ez
-        obs[i, 3] = epsi
-        obs[i, 4] = roll
-        obs[i, 5] = pitch
-        obs[i, 6] = r00 * vx + r10 * vy + r20 * vz
-        obs[i, 7] = r01 * vx + r11 * vy + r21 * vz
-        obs[i, 8] = r02 * vx + r12 * vy + r22 * vz
-        obs[i, 9] = state[i, 10]
-        obs[i, 10] = state[i, 11]
-        obs[i, 11] = state[i, 12]
+        obs[i, E_X] = ex
+        obs[i, E_Y] = ey
+        obs[i, E_Z] = ez
+        obs[i, E_PSI] = epsi
+        obs[i, PHI] = roll
+        obs[i, THETA] = pitch
+        obs[i, U] = r00 * vx + r10 * vy + r20 * vz
+        obs[i, V] = r01 * vx + r11 * vy + r21 * vz
+        obs[i, W] = r02 * vx + r12 * vy + r22 * vz
+        obs[i, P] = state[i, _P]
+        obs[i, Q] = state[i, _P + 1]
+        obs[i, R] = state[i, _P + 2]
         err_norm[i] = math.sqrt(ex * ex + ey * ey + ez * ez)
         tilt_norm[i] = math.sqrt(roll * roll + pitch * pitch)
         yaw_err_abs[i] = abs(epsi)
@@ -85,10 +97,10 @@ def _observe(state, target_pos, target_yaw, obs, err_norm, tilt_norm, yaw_err_ab
         max_abs_pos[i] = max(abs(px), abs(py), abs(pz))
         # Finite, and within float32 (the observation's type): NaN fails every comparison.
         ok = True
-        for j in range(13):
+        for j in range(STATE_SIZE):
             if not abs(state[i, j]) < OBS_FLOAT_MAX:
                 ok = False
-        for j in range(12):
+        for j in range(OBS_SIZE):
             if not abs(obs[i, j]) < OBS_FLOAT_MAX:
                 ok = False
         finite[i] = 1.0 if ok else 0.0

@@ -17,7 +17,7 @@ from typing import Any, Callable
 import numpy as np
 
 from quadrl.envs.core import ROLL_PITCH_SPAWN_RAD, YAW_SPAWN_RAD, CoreConfig, Failure, QuadrotorCore
-from quadrl.envs.observation import ATTITUDE, BODY_RATES, E_PSI, clip_target_error
+from quadrl.envs.observation import BODY_RATES, EULER_ERROR, clip_target_error
 from quadrl.sim.vehicle import get_distribution
 
 
@@ -150,7 +150,7 @@ class PayloadCourseTask:
 
     def reached(self, core: QuadrotorCore) -> np.ndarray:
         obs = core.measurement.obs
-        angles = np.concatenate([obs[:, ATTITUDE], obs[:, E_PSI : E_PSI + 1]], axis=1)
+        angles = obs[:, EULER_ERROR]
         angle_rms = np.sqrt(np.mean(angles**2, axis=1))
         rate_rms = np.sqrt(np.mean(obs[:, BODY_RATES] ** 2, axis=1))
         return (

@@ -247,12 +247,16 @@ def jobs_for(config: StressConfig) -> list[Job]:
             for c in config.names() for a in config.axes]
 
 
-def load_controller(name: str, policy: str | None = None, gains: str | None = None):
+def load_controller(name: str, policy: str | None = None, gains: str | None = None, integral: bool = True):
     """``controllers.load(name)`` with a policy file (learned controllers) and gains (the PIDs;
-    for the cascade, its velocity PID's, replacing the gains its policy was trained with).
+    for the cascade, its velocity PID's, replacing the gains its policy was trained with);
+    ``integral=False``: a learned controller without its position integral (the paper's).
     ``ValueError`` (one line) for a file the loaders refuse or an option the controller lacks."""
     from quadrl import controllers
 
+    if not integral and name not in POLICY_CONTROLLERS:
+        raise ValueError(f"--no-integral is for the learned controllers ({', '.join(POLICY_CONTROLLERS)}), not {name!r}")
+    learned = {} if integral else {"integral": False}
     if policy is not None and name not in POLICY_CONTROLLERS:
         raise ValueError(f"--policy is for the learned controllers ({', '.join(POLICY_CONTROLLERS)}), not {name!r}"
                          + ("; a PID takes --gains" if name in GAINS_CONTROLLERS else ""))
@@ -261,7 +265,7 @@ def load_controller(name: str, policy: str | None = None, gains: str | None = No
                          + ("; a learned controller takes --policy" if name in POLICY_CONTROLLERS else ""))
     if policy is not None:
         try:
-            controller = controllers.load(name, policy=policy)
+            controller = controllers.load(name, policy=policy, **learned)
         except ValueError as err:
             raise ValueError(f"--policy: {err}") from None
     elif name != "cascade" and gains is not None:
@@ -270,7 +274,7 @@ def load_controller(name: str, policy: str | None = None, gains: str | None = No
         except ValueError as err:
             raise ValueError(f"--gains: {err}") from None
     else:
-        controller = controllers.load(name)
+        controller = controllers.load(name, **learned)
     if gains is not None:  # the cascade: its velocity PID flies these gains
         from quadrl.controllers.pose_pid import VelocityPID
 

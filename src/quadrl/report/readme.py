@@ -1,6 +1,13 @@
-"""The README's tables that the code itself states, as Markdown, so the README says what the
-code does (a test compares them) and a new effect or axis shows up in it by construction.
+"""The README's tables that the code itself states or that ``quadrl reproduce`` wrote, as
+Markdown, so the README says what the code does (tests compare them) and a new effect or axis
+shows up in it by construction.
 
+The results tables sit in the README between markers, ``<!-- generated: NAME ... -->`` and
+``<!-- end generated: NAME -->``; ``update`` copies their source files from a results folder
+(``quadrl reproduce``'s ``--out``, which git ignores) into ``docs/results`` (committed), rewrites
+every block from those copies, and copies the figures the README shows into ``docs/figures``:
+
+    .venv/bin/python -m quadrl.report.readme update [--results results] [--readme README.md]
     .venv/bin/python -m quadrl.report.readme effects|axes|stress STRESS_CSV
 """
 
@@ -8,7 +15,20 @@ from __future__ import annotations
 
 import argparse
 import csv
+import re
+import shutil
 from pathlib import Path
+
+GENERATED = {
+    "waypoint": "tables/waypoint.csv",
+    "payload": "tables/payload.csv",
+    "stress": "stress/stress.csv",
+}
+"""README block name -> the results file (relative to the results folder) it is made of: the
+tables of ``quadrl reproduce --out results``, and ``quadrl stress --out results/stress``."""
+README_FIGURES = ("success-maps-payload.png", "payload-heatmap-xy.png", "training-curves.png")
+"""Figures of ``results/figures`` the README shows from ``docs/figures``."""
+_BLOCK = re.compile(r"(<!-- generated: (?P<name>[\w-]+)[^>]*-->\n)(?P<body>.*?)(\n<!-- end generated: (?P=name) -->)", re.S)
 
 
 def _markdown(rows: list[dict]) -> str:
@@ -52,12 +72,88 @@ def stress_markdown(path: str | Path) -> str:
     return _markdown(out)
 
 
+def results_markdown(name: str, results: str | Path = "results") -> str:
+    """The README block ``name`` (of :data:`GENERATED`) as the results folder's file gives it."""
+    from quadrl.report.tables import markdown
+
+    if name not in GENERATED:
+        raise ValueError(f"README block {name!r} is not generated; generated blocks: {sorted(GENERATED)}")
+    path = Path(results) / GENERATED[name]
+    if not path.is_file():
+        command = f"quadrl stress --out {path.parent}" if name == "stress" else f"quadrl reproduce --out {results}"
+        raise ValueError(f"{path} does not exist; run `{command}` first")
+    if name == "stress":
+        return stress_markdown(path)
+    with open(path, newline="") as f:
+        return markdown(list(csv.DictReader(f)))
+
+
+def readme_blocks(text: str) -> dict[str, str]:
+    """The generated blocks of a README text: name -> body."""
+    return {m["name"]: m["body"] for m in _BLOCK.finditer(text)}
+
+
+DOCS_RESULTS = "docs/results"
+"""Where the results files behind the README's blocks are kept in the repository."""
+
+
+def update_readme(readme: str | Path = "README.md", results: str | Path = "results",
+                  figures: str | Path | None = "docs/figures", kept: str | Path | None = DOCS_RESULTS) -> list[str]:
+    """Copy the source of every generated block of ``readme`` from ``results`` into ``kept``,
+    rewrite the blocks from there (``kept=None``: straight from ``results``), and copy
+    :data:`README_FIGURES` into ``figures``; returns the names of the blocks that changed.
+    ``ValueError`` for a block of unknown name or a missing results file."""
+    readme = Path(readme)
+    text = readme.read_text()
+    changed: list[str] = []
+    source = results
+    if kept is not None:
+        for name in readme_blocks(text):
+            if name not in GENERATED:
+                raise ValueError(f"README block {name!r} is not generated; generated blocks: {sorted(GENERATED)}")
+            origin = Path(results) / GENERATED[name]
+            if not origin.is_file():
+                results_markdown(name, results)  # the one-line error naming the command to run
+            target = Path(kept) / GENERATED[name]
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(origin, target)
+        source = kept
+
+    def rewrite(m: re.Match) -> str:
+        body = results_markdown(m["name"], source)
+        if body != m["body"]:
+            changed.append(m["name"])
+        return m.group(1) + body + m.group(4)
+
+    new = _BLOCK.sub(rewrite, text)
+    if new != text:
+        from quadrl.io import atomic_write_bytes
+
+        atomic_write_bytes(readme, new.encode())
+    if figures is not None:
+        for name in README_FIGURES:
+            source = Path(results) / "figures" / name
+            if source.is_file():
+                shutil.copyfile(source, Path(figures) / name)
+    return changed
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description="print a README table from the code or a result file")
-    parser.add_argument("table", choices=("effects", "axes", "stress"))
+    parser = argparse.ArgumentParser(description="print a README table from the code or a result file, "
+                                                 "or update the README's generated blocks from a results folder")
+    parser.add_argument("table", choices=("effects", "axes", "stress", "update"))
     parser.add_argument("path", nargs="?", help="stress: the stress.csv to tabulate")
+    parser.add_argument("--results", default="results", help="update: quadrl reproduce's output folder (default %(default)s)")
+    parser.add_argument("--readme", default="README.md", help="update: the README to rewrite (default %(default)s)")
+    parser.add_argument("--kept", default=DOCS_RESULTS, help="update: where the blocks' source files are kept (default %(default)s)")
     args = parser.parse_args()
-    if args.table == "stress":
+    if args.table == "update":
+        try:
+            changed = update_readme(args.readme, args.results, kept=args.kept)
+        except ValueError as e:
+            parser.exit(2, f"error: {e}\n")
+        print(f"{args.readme}: " + (f"rewrote {', '.join(changed)}" if changed else "already in step") + f" with {args.results} (kept in {args.kept})")
+    elif args.table == "stress":
         if not args.path:
             parser.error("stress needs the path of a stress.csv")
         print(stress_markdown(args.path))

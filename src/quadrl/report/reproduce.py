@@ -426,7 +426,8 @@ def retrain(retrain_config: RetrainConfig, out: str | Path, *, progress: bool = 
     freshly tuned velocity PID). Each step resumes from its checkpoints, so an interrupted
     ``--retrain`` picks up where it stopped. Returns the selected policies, the pose gains file
     and the training curves."""
-    from quadrl.rl.runs import run_all, select_best
+    from quadrl.pipeline.selection import select_best
+    from quadrl.rl.runs import run_all
     from quadrl.rl.sac import preset
     from quadrl.rl.train import TrainConfig
     from quadrl.tune.cmaes import TuneConfig, checkpoint_path, tune

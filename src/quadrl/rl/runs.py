@@ -1,6 +1,7 @@
 """Several independent training runs, spread over processes (``local``) or a Ray cluster
-(``ray``), then the paper's selection: the run with the best payload-course success on a
-selection set of vehicles, reported on a separate set [paper 5, SPEC 7].
+(``ray``). The paper's selection among them (the run with the best payload-course success)
+flies the learned controllers through the protocol, so it lives above both:
+:func:`quadrl.pipeline.selection.select_best`.
 """
 
 from __future__ import annotations
@@ -8,15 +9,11 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
-from quadrl.io import process_pool, write_json
+from quadrl.io import process_pool
 from quadrl.parallel import available_cores
 from quadrl.rl.train import CHECKPOINT, POLICY, TrainConfig, train
 
 BACKENDS = ("local", "ray")
-SELECTION_SEED = 7_000
-"""Seed of the selection set of payload-course vehicles [chosen]."""
-REPORT_SEED = 8_000
-"""Seed of the separate set the selected run is reported on [chosen]."""
 
 
 def threads_per_run(side_by_side: int, cores: int | None = None) -> int:
@@ -60,35 +57,3 @@ def run_all(config: TrainConfig, runs: int, out: str | Path, *, backend: str = "
         return [_train_one(job) for job in jobs(threads_per_run(1))]
     with process_pool(n) as pool:  # its workers end with this process, however it ends
         return list(pool.map(_train_one, jobs(threads_per_run(n))))
-
-
-def best_run(success_rates: list[float], completion_times: list[float]) -> int:
-    """The paper's rule, the best success rate; a tie goes to the shorter mean completion time
-    (``inf`` where a run never succeeded), then to the first run."""
-    return max(range(len(success_rates)), key=lambda k: (success_rates[k], -completion_times[k], -k))
-
-
-def select_best(controller: str, policies: list[str], *, tests: int = 100, out: str | Path | None = None) -> dict:
-    """Fly each policy on the same ``tests`` payload-course vehicles (selection set), keep the
-    best (highest success rate; ties to the shorter mean completion time), and report it on
-    ``tests`` other vehicles. Returns (and writes) the selection summary."""
-    from quadrl.controllers.learned import LearnedController
-    from quadrl.eval.protocol import EvaluationConfig, evaluate
-
-    scores, times = [], []
-    for path in policies:
-        result = evaluate(LearnedController(controller, path), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=SELECTION_SEED), progress=False)
-        scores.append(result.summary["success_rate"])
-        completion = result.summary["completion_time_mean"]
-        times.append(completion if completion == completion else float("inf"))  # NaN: no success at all
-    best = best_run(scores, times)
-    report = evaluate(LearnedController(controller, policies[best]), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=REPORT_SEED), progress=False)
-    summary = {
-        "controller": controller, "policies": policies, "selection_success_rate": scores,
-        "selection_completion_time": times, "selected": best,
-        "selected_policy": policies[best], "selection_seed": SELECTION_SEED, "report_seed": REPORT_SEED,
-        "report_success_rate": report.summary["success_rate"], "report": report.summary,
-    }
-    if out is not None:
-        write_json(Path(out) / "selection.json", summary)
-    return summary

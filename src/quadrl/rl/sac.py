@@ -1,10 +1,12 @@
 """Soft Actor-Critic as the paper runs it [paper 3.3, Table 3; SPEC 7], in one file.
 
-Read top to bottom: the configuration and its presets, the networks (a squashed-Gaussian actor
-whose log-sigma is a sigmoid scaled into [-9, 2], twin critics with Polyak-averaged targets),
-the replay buffer, one gradient step, and the loop that collects episodes from a vectorized
-environment (many vehicles in parallel, each with its own randomized parameters) and runs a
-fixed number of gradient steps after each finished episode.
+Read top to bottom: the configuration and its presets, the critics (twin critics with
+Polyak-averaged targets), the replay buffer and one gradient step. The actor, a squashed Gaussian
+whose log-sigma is a sigmoid scaled into [-9, 2], is :class:`quadrl.policy.actor.Actor` (the
+learned controllers fly it without importing the learner); the loop that collects episodes from
+a vectorized environment (many vehicles in parallel, each with its own randomized parameters)
+and runs a fixed number of gradient steps after each finished episode is
+:func:`quadrl.rl.train.train`.
 
 Why not Stable-Baselines3's SAC: it cannot give the actor and the critics different learning
 rates (the paper uses 3e-5 and 3e-4), nor bound log-sigma with a sigmoid into [-9, 2] (SB3 clips
@@ -19,10 +21,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
-LOG_SIGMA_MIN = -9.0  # [paper 3.3]
-LOG_SIGMA_MAX = 2.0  # [paper 3.3]
+from quadrl.policy.actor import Actor, mlp
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,11 @@ PRESETS: dict[str, SACConfig] = {
         buffer_size=1_000_000, initial_random_steps=5_000, gradient_steps_per_episode=64,
     ),
 }
+# [chosen] the fast preset's values, stopped at 600 episodes: flown with the position integral
+# (quadrl.controllers.position_integral), its seed-0 run first met every target of issue 12 at
+# episode 503 (benchmarks/time_to_quality.py, checkpoints every 50 episodes); 600 leaves a margin
+# for the checkpoint-to-checkpoint swings of payload success (75% at 453, 99% at 503).
+PRESETS["quick"] = replace(PRESETS["fast"], preset="quick", episodes=600)
 
 
 def preset(name: str, **overrides) -> SACConfig:
@@ -99,51 +104,7 @@ def preset(name: str, **overrides) -> SACConfig:
     return replace(PRESETS[name], **overrides)
 
 
-# --------------------------------------------------------------------------------- networks
-def mlp(sizes: list[int]) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
-
-
-class Actor(nn.Module):
-    """Squashed Gaussian policy: a linear mean ``m`` and ``log_sigma = -9 + 11 sigmoid(.)``
-    [paper 3.3]; stochastic action ``tanh(m + sigma eps)``, deterministic ``tanh(m)``."""
-
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...]):
-        super().__init__()
-        self.body = mlp([obs_dim, *hidden])
-        self.body.append(nn.ReLU())
-        self.mean = nn.Linear(hidden[-1], act_dim)
-        self.log_sigma = nn.Linear(hidden[-1], act_dim)
-
-    def distribution(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.body(obs)
-        log_sigma = LOG_SIGMA_MIN + (LOG_SIGMA_MAX - LOG_SIGMA_MIN) * torch.sigmoid(self.log_sigma(h))
-        return self.mean(h), log_sigma
-
-    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Reparameterized action in (-1, 1) and its log-probability (tanh-corrected)."""
-        mean, log_sigma = self.distribution(obs)
-        u = mean + log_sigma.exp() * torch.randn_like(mean)
-        return torch.tanh(u), squashed_log_prob(u, mean, log_sigma)
-
-    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.distribution(obs)[0])
-
-
-def squashed_log_prob(u: torch.Tensor, mean: torch.Tensor, log_sigma: torch.Tensor) -> torch.Tensor:
-    """``log pi(tanh(u))`` for ``u ~ N(mean, sigma)``, summed over action dimensions:
-    the Gaussian density minus ``log(1 - tanh(u)^2)``, written stably as
-    ``2 (log 2 - u - softplus(-2u))``."""
-    gaussian = -0.5 * ((u - mean) / log_sigma.exp()) ** 2 - log_sigma - 0.5 * math.log(2.0 * math.pi)
-    correction = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
-    return (gaussian - correction).sum(dim=-1)
-
-
+# --------------------------------------------------------------------------------- critics
 class Critic(nn.Module):
     """``Q(s, a)``: an MLP on the concatenated state and action, linear output [paper 3.3].
     The learner keeps its pair in one :class:`TwinCritic`; this single one is the reference

@@ -11,7 +11,7 @@ and plain containers only, read back with ``torch.load(weights_only=True)``, beh
 with its SHA-256 (:func:`quadrl.io.read_checked`): a truncated or damaged file is refused with
 one line before anything parses it. The environment goes in as a plain tree of its attributes
 (:mod:`quadrl.rl.state_tree`) that is written back into a freshly built environment. The final
-actor is ``policy.safetensors`` (:mod:`quadrl.rl.policy_file`).
+actor is ``policy.safetensors`` (:mod:`quadrl.policy.file`).
 """
 
 from __future__ import annotations
@@ -26,9 +26,11 @@ import torch
 from tqdm.auto import tqdm
 
 from quadrl.envs.gym_envs import WaypointVectorEnv
+from quadrl.envs.observation import E_POS
+from quadrl.envs.wrappers import VelocityCommandVectorEnv
 from quadrl.io import ViewReader, atomic_write_checked, read_checked, write_csv
+from quadrl.policy.file import save_policy
 from quadrl.rl import state_tree
-from quadrl.rl.policy_file import save_policy
 from quadrl.rl.sac import SAC, ReplayBuffer, SACConfig
 
 CONTROLLERS = ("fully-learned", "fixed", "cascade")
@@ -65,13 +67,14 @@ class TrainConfig:
             raise ValueError(f"velocity_gains (--velocity-gains) is for the cascade only, not controller = {self.controller!r}")
 
 
-def velocity_gains_of(config: TrainConfig) -> dict | None:
-    """The velocity PID gains a cascade run trains with, as a gains-file dict (None otherwise)."""
-    if config.controller != "cascade":
-        return None
-    from quadrl.controllers.pose_pid import VelocityPID
-
-    return VelocityPID(config.velocity_gains).gains.to_dict()
+def velocity_gains_of(env) -> dict | None:
+    """The velocity PID gains a cascade run's environment (:func:`make_env`) flies with, as a
+    gains-file dict; None for an environment without the velocity PID inside."""
+    while env is not None:
+        if isinstance(env, VelocityCommandVectorEnv):
+            return env.pid.gains.to_dict()
+        env = getattr(env, "env", None)
+    return None
 
 
 def make_env(controller: str, num_envs: int, mode: str = "train", vehicles: str | None = None,
@@ -80,8 +83,6 @@ def make_env(controller: str, num_envs: int, mode: str = "train", vehicles: str 
     vehicle_set = vehicles or ("fixed" if controller == "fixed" else None)
     env = WaypointVectorEnv(num_envs, mode=mode, vehicles=vehicle_set)
     if controller == "cascade":
-        from quadrl.controllers.velocity_commands import VelocityCommandVectorEnv
-
         env = VelocityCommandVectorEnv(env, velocity_gains)
     return env
 
@@ -155,7 +156,7 @@ def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES,
         discount *= gamma
         ended = (term | trunc) & ~done
         success[ended] = info["is_success"][ended]
-        final_error[ended] = np.linalg.norm(obs[ended, :3], axis=1)
+        final_error[ended] = np.linalg.norm(obs[ended, E_POS], axis=1)
         done |= ended
     ok = final_error[success]
     return {"test_success": float(success.mean()), "test_return": float(ret.mean()),
@@ -226,7 +227,7 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
     if state.episodes >= c.episodes:
         save_policy(out / POLICY, state.agent.actor, {
             "hidden": list(c.hidden), "controller": config.controller, "preset": c.preset, "seed": config.seed,
-            "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(config)})
+            "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(state.env)})
     return state
 
 

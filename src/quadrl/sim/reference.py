@@ -32,13 +32,6 @@ P = slice(6, 9)
 PHI = slice(9, 12)
 
 
-def euler_rates_matrix(phi: float, theta: float) -> np.ndarray:
-    """``S`` with ``Phi' = S omega`` for ZYX Euler angles."""
-    sp, cp = np.sin(phi), np.cos(phi)
-    tt, ct = np.tan(theta), np.cos(theta)
-    return np.array([[1.0, sp * tt, cp * tt], [0.0, cp, -sp], [0.0, sp / ct, cp / ct]])
-
-
 def paper_rhs(t, y, mass, inertia, wrench, external_force=(0.0, 0.0, 0.0)):
     """Right-hand side of the paper's equations for one vehicle; ``wrench = (F, tau_x, tau_y, tau_z)``,
     ``external_force`` a world-frame force (N) on the centre of mass (SPEC 10's wind)."""
@@ -49,7 +42,7 @@ def paper_rhs(t, y, mass, inertia, wrench, external_force=(0.0, 0.0, 0.0)):
     dnu = -np.cross(omega, nu) + rot.T @ np.array([0.0, 0.0, -GRAVITY]) + force / mass
     domega = (torque - np.cross(omega, inertia * omega)) / inertia
     dp = rot @ nu
-    dphi = euler_rates_matrix(phi[0], phi[1]) @ omega
+    dphi = st.euler_rates(phi[0], phi[1], omega)  # Phi' = S(phi, theta) omega
     return np.concatenate([dnu, domega, dp, dphi])
 
 

@@ -20,10 +20,11 @@ from quadrl.sim.motors import saturate_rpm
 from quadrl.sim.vehicle import MAX_RPM, Vehicles
 
 DEFAULT_SUBSTEP_S = 1.0 / 120.0
-"""Longest RK4 substep (s) [chosen by the convergence test against the reference integrator,
-docs/integrator.md: the largest substep whose error stays within a few nanometres of the tightly
-toleranced reference, also under aggressive commands; 3 substeps per 40 Hz control step, 6 per
-20 Hz step]."""
+"""Longest RK4 substep (s) [chosen by the convergence test against the reference integrator
+(:mod:`quadrl.sim.reference`): benchmarks/integrator_convergence.py measures the error at each
+substep (its table is README's "Integrator validation") and tests/test_sim_reference.py guards
+it; the largest substep whose error stays within a few nanometres of the tightly toleranced
+reference, also under aggressive commands; 3 substeps per 40 Hz control step, 6 per 20 Hz step]."""
 
 
 def substeps_for(control_dt: float, max_substep: float = DEFAULT_SUBSTEP_S) -> int:

@@ -87,6 +87,20 @@ def rotate_body_to_world(euler: np.ndarray, vectors: np.ndarray) -> np.ndarray:
     )
 
 
+def euler_rates(roll, pitch, rates, min_cos_pitch: float | None = None) -> np.ndarray:
+    """ZYX Euler-angle rates ``(roll', pitch', yaw')`` ``(..., 3)`` of body rates ``rates``
+    ``(..., 3)`` = (p, q, r) at ``roll`` and ``pitch`` ``(...)`` (rad): with
+    ``h = q sin(roll) + r cos(roll)``, ``roll' = p + h tan(pitch)``,
+    ``pitch' = q cos(roll) - r sin(roll)``, ``yaw' = h / cos(pitch)``. Singular at pitch +-90
+    degrees: ``min_cos_pitch`` floors ``cos(pitch)`` there (None: no floor)."""
+    rates = np.asarray(rates, dtype=np.float64)
+    p, q, r = rates[..., 0], rates[..., 1], rates[..., 2]
+    sr, cr = np.sin(roll), np.cos(roll)
+    cp = np.cos(pitch) if min_cos_pitch is None else np.maximum(np.cos(pitch), min_cos_pitch)
+    h = q * sr + r * cr
+    return np.stack([p + h * np.sin(pitch) / cp, q * cr - r * sr, h / cp], axis=-1)
+
+
 def body_velocity(state: np.ndarray) -> np.ndarray:
     """Body-frame velocity ``(u, v, w)`` (m/s), ``(N, 3)``: ``R^T v_world``."""
     rot = quaternion_to_matrix(state[..., QUAT])

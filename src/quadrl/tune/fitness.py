@@ -11,14 +11,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadrl.controllers.base import Targets
-from quadrl.controllers.gains import GAIN_NAMES, PIDGains
+from quadrl.controllers.gains import GAIN_NAMES, TRAJECTORY_NAMES, PIDGains
 from quadrl.controllers.pose_pid import PosePID, VelocityPID
 from quadrl.envs.core import CRASH_REWARD, REWARD_WEIGHTS, CoreConfig, QuadrotorCore
-from quadrl.envs.observation import PHI, Q, R, THETA, Measurement
+from quadrl.envs.observation import BODY_RATES, PHI, THETA, Measurement
 from quadrl.envs.tasks import WaypointTask, spawn_attitude
 from quadrl.sim.motors import normalized_to_rpm
 from quadrl.sim.simulator import Simulator
-from quadrl.sim.state import VEL
+from quadrl.sim.state import VEL, euler_rates
 from quadrl.sim.vehicle import Vehicles, sample_vehicles
 
 CONTROL_HZ = 40.0  # [paper 4.1.2] experiments and tuning run at 40 Hz
@@ -61,7 +61,7 @@ def population_gains(controller: str, values: np.ndarray, n_vehicles: int) -> PI
     values = np.atleast_2d(values)
     per_row = np.repeat(values, n_vehicles, axis=0)
     gains = {name: per_row[:, k] for k, name in enumerate(GAIN_NAMES)}
-    trajectory = {"T_e": per_row[:, 12], "r_t": per_row[:, 13]} if controller == "pose-pid" else {}
+    trajectory = {name: per_row[:, len(GAIN_NAMES) + k] for k, name in enumerate(TRAJECTORY_NAMES)} if controller == "pose-pid" else {}
     return PIDGains(controller, gains, trajectory)
 
 
@@ -157,8 +157,7 @@ def velocity_errors(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
         state = sim.step(normalized_to_rpm(action))
         measurement.update(state, zeros3, zeros)
         obs = measurement.obs
-        # Euler yaw rate from the body rates: psi_dot = (q sin(phi) + r cos(phi)) / cos(theta).
-        yaw_rate = (obs[:, Q] * np.sin(obs[:, PHI]) + obs[:, R] * np.cos(obs[:, PHI])) / np.maximum(np.cos(obs[:, THETA]), 1e-6)
+        yaw_rate = euler_rates(obs[:, PHI], obs[:, THETA], obs[:, BODY_RATES], min_cos_pitch=1e-6)[:, 2]
         error += dt * (np.abs(state[:, VEL] - velocity_sp[k]).sum(axis=1) + np.abs(yaw_rate - yaw_rate_sp[k]))
     error = np.where(np.isfinite(error) & ~diverged, error, np.inf)
     return error.reshape(c, v)

@@ -8,13 +8,13 @@ a JSON object::
      "obs_dim": 12, "act_dim": 4, "preset": "fast", "seed": 0, "episodes": 1200,
      "wall_time_s": ..., "velocity_gains": {...} (cascade) or null}
 
-and the tensors are the :class:`quadrl.rl.sac.Actor`'s ``state_dict`` (``body.0.weight``, ...,
+and the tensors are the :class:`quadrl.policy.actor.Actor`'s ``state_dict`` (``body.0.weight``, ...,
 ``mean.bias``, ``log_sigma.bias``), float32. :func:`load_policy` checks all of it and answers a
 damaged or foreign file with one line naming the file, what is wrong and what is expected.
 
 Policies of quadrl before 0.2 were torch pickles (``.pt``); :func:`load_policy` still reads one
 with ``torch.load(weights_only=True)`` (which refuses anything but tensors and plain
-containers), and ``python -m quadrl.rl.policy_file OLD.pt NEW.safetensors`` converts one.
+containers), and ``python -m quadrl.policy.file OLD.pt NEW.safetensors`` converts one.
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+
+from quadrl.policy.actor import Actor
 
 FORMAT = "quadrl-policy"
 VERSION = 1
@@ -59,8 +61,6 @@ def as_policy_path(policy: Any, what: str = "policy") -> Path:
 def actor_shapes(hidden: list[int], obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> dict[str, tuple[int, ...]]:
     """The tensor names and shapes of an actor with these hidden sizes (built on the ``meta``
     device: nothing is allocated, whatever a file claims)."""
-    from quadrl.rl.sac import Actor
-
     with torch.device("meta"):
         actor = Actor(obs_dim, act_dim, tuple(hidden))
     return {k: tuple(v.shape) for k, v in actor.state_dict().items()}
@@ -149,13 +149,13 @@ def _parse(path: Path, data: bytes) -> tuple[dict[str, torch.Tensor], dict]:
 
 def _legacy(path: Path, data: bytes) -> tuple[dict[str, torch.Tensor], dict]:
     """A ``.pt`` policy of quadrl < 0.2, read with ``weights_only=True`` (no code runs)."""
-    how = f"convert a trusted one with `python -m quadrl.rl.policy_file {path} {path.with_suffix(SUFFIX)}`"
+    how = f"convert a trusted one with `python -m quadrl.policy.file {path} {path.with_suffix(SUFFIX)}`"
     try:
         saved = torch.load(io.BytesIO(data), weights_only=True, map_location="cpu")
     except Exception as e:  # the restricted unpickler refuses anything but tensors and plain data
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ValueError(f"policy file {path}: a PyTorch pickle that torch.load(weights_only=True) refuses ({first[:160]}); "
-                         f"quadrl never unpickles code: {how}, or re-save its actor with quadrl.rl.policy_file.save_policy") from None
+                         f"quadrl never unpickles code: {how}, or re-save its actor with quadrl.policy.file.save_policy") from None
     if not (isinstance(saved, dict) and isinstance(saved.get("actor"), dict) and "hidden" in saved):
         raise _fail(path, "is a PyTorch file but not a quadrl policy (no 'actor' and 'hidden' entries)")
     warnings.warn(f"{path} is a legacy .pt policy, read with torch.load(weights_only=True); {how}", stacklevel=3)
@@ -193,18 +193,16 @@ def _check(path: Path, state: dict, meta: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m quadrl.rl.policy_file",
+    parser = argparse.ArgumentParser(prog="python -m quadrl.policy.file",
                                      description="convert a legacy quadrl .pt policy to .safetensors (read with weights_only=True)")
     parser.add_argument("source", help="policy file (.pt or .safetensors)")
     parser.add_argument("target", help=f"the {SUFFIX} file to write")
     args = parser.parse_args(argv)
-    from quadrl.rl.sac import Actor
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             state, meta = load_policy(args.source)
-        actor = Actor(OBS_DIM, ACT_DIM, tuple(meta["hidden"]))
+        actor = Actor(meta["obs_dim"], ACT_DIM, tuple(meta["hidden"]))
         actor.load_state_dict(state)
         keep = {k: v for k, v in meta.items() if k not in ("format", "version")}
         print(save_policy(args.target, actor, keep))

@@ -1,11 +1,11 @@
 """Ship a trained run as a named controller: copy its ``policy.safetensors`` into
-``quadrl/data/policies/NAME.safetensors`` (checked with :func:`quadrl.rl.policy_file.load_policy`
+``quadrl/data/policies/NAME.safetensors`` (checked with :func:`quadrl.policy.file.load_policy`
 first) and write ``NAME.json`` beside it with the run's provenance
 (preset and its values, seed, episodes, steps, wall time, commit, command) and, when given, the
 selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training curve and
 ``NAME.runs.csv`` those of every run it was selected from.
 
-    .venv/bin/python -m quadrl.rl.export RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
+    .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from pathlib import Path
 
 from quadrl.controllers.learned import shipped_policy_path
 from quadrl.io import git_commit, write_csv, write_json
-from quadrl.rl.policy_file import load_policy
+from quadrl.policy.file import load_policy
 from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
 
 

@@ -1,10 +1,12 @@
 """Pictures of a flight: one vehicle of a :class:`~quadrl.envs.core.QuadrotorCore` drawn in 3-D
 (its plus-shaped frame at its attitude, the rotors to scale, its trail, the waypoints and, on
-the payload course, the phase), and whole flights as GIF animations.
+the payload course, the phase), and frames written as a GIF animation.
 
 ``render_mode="rgb_array"`` on the environments returns :meth:`FlightRenderer.frame`;
-``quadrl render`` writes :func:`render_flight`'s GIF. Drawing uses matplotlib's Agg canvas (no
-display needed) and Pillow (matplotlib's own dependency) writes the GIF.
+``quadrl render`` writes the GIF of :func:`quadrl.eval.render.render_flight`, which flies the
+controller with the protocol and draws through this renderer (the renderer flies nothing).
+Drawing uses matplotlib's Agg canvas (no display needed) and Pillow (matplotlib's own
+dependency) writes the GIF.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from quadrl.sim import state as st
 
 INCH_M = 0.0254
 LAYOUT_IN = 4.8
-ROTOR_COLOURS = ("tab:red", "tab:blue", "tab:blue", "tab:blue")  # motor 1 (body +x) marks the nose
+ROTOR_COLOURS = ("tab:red", "tab:blue", "tab:blue", "tab:blue")  # the rotor at body +x (motor 4) marks the nose
 _CIRCLE = np.linspace(0.0, 2.0 * np.pi, 24)
 
 
@@ -69,7 +71,9 @@ class FlightRenderer:
         arm, radius = float(vehicles.L[i]), float(vehicles.d[i]) * INCH_M / 2.0
         rotation = st.quaternion_to_matrix(self.core.sim.state[i : i + 1, st.QUAT])[0]
         position = self.core.sim.state[i, st.POS]
-        # Motors 1..4 at body +x, +y, -x, -y (SPEC 1: the torque allocation's order).
+        # The arm tips at body +x (the nose), +y, -x, -y: motors 4, 1, 2, 3. SPEC 1's torques
+        # (tau_x = L (T1 - T3), tau_y = L (T2 - T4)) put motor 1 on +y, 2 on -x, 3 on -y and 4
+        # on +x, as quadrl.sim.dynamics.rotor_wrench and the allocation Delta of SPEC 5 do.
         tips = arm * np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -1.0, 0]])
         rim = np.stack([radius * np.cos(_CIRCLE), radius * np.sin(_CIRCLE), np.zeros_like(_CIRCLE)], axis=1)
         rotors = tips[:, None, :] + rim[None, :, :]
@@ -118,30 +122,3 @@ def write_gif(path: str | Path, frames: list[np.ndarray], fps: float) -> Path:
     buffer = io.BytesIO()
     images[0].save(buffer, format="GIF", save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
     return atomic_write_bytes(path, buffer.getvalue())
-
-
-def render_flight(controller, task: str = "payload", *, seed: int = 0, fps: float = 10.0, disturbances: bool | None = None,
-                  size_px: int = 480) -> tuple[list[np.ndarray], dict]:
-    """Fly test 0 of ``quadrl evaluate --task TASK --seed SEED`` (the same vehicle and start, the
-    protocol's own flight loop) and draw it every ``control_hz / fps`` steps, the first and the
-    last state included. Returns the frames and the flight's row as ``quadrl evaluate`` writes it,
-    with its number of control ``steps``."""
-    from quadrl.eval.protocol import EvaluationConfig, fly_batch
-
-    config = EvaluationConfig(task=task, disturbances=disturbances, seed=seed, successes=1, max_tests=1, batch_size=1)
-    if not fps > 0:
-        raise ValueError(f"fps = {fps!r} must be > 0")
-    frames: list[np.ndarray] = []
-    drawing: dict = {}
-
-    def draw(core, ended: np.ndarray) -> None:
-        if not drawing:  # the reset: the task's control rate is known from here on
-            control_hz = round(1.0 / core.dt)
-            if fps > control_hz:
-                raise ValueError(f"fps = {fps!r} must be in (0, {control_hz}] (the control rate)")
-            drawing.update(renderer=FlightRenderer(core, 0, size_px=size_px), stride=max(1, round(control_hz / fps)), dt=core.dt)
-        if ended[0] or int(core.steps[0]) % drawing["stride"] == 0:
-            frames.append(drawing["renderer"].frame())
-
-    rows, _ = fly_batch(controller, config, 0, 1, on_step=draw)
-    return frames, {**rows[0], "steps": round(rows[0]["duration"] / drawing["dt"])}

@@ -1,0 +1,74 @@
+"""Integral action for a learned position controller: the target it observes is shifted by the
+integral of its position error, so the vehicle settles on the true target.
+
+Why. A SAC policy maps one observation to one action, a static map. To hover, a vehicle whose
+hover speed differs from the fixed vehicle's needs other motor commands, and the only input the
+policy can hold different for that is the position error: it settles off the target. Measured on
+the shipped fully-learned policy (waypoint experiment, seed 2027, the last second of 128 flights):
+the vertical offset correlates at -0.97 with the vehicle's hover speed, the horizontal ones at
+0.48 and 0.88, and the mean error is 0.057 m horizontal, 0.047 m vertical. The cure is the one a
+PID has: an integrator. This one sits outside the network, on what it reads:
+
+    I <- clip(I + K e dt, -L, L)   at each step where |e| <= R     (e = obs[E_POS], I = 0 at reset)
+    the policy reads obs with e replaced by e + I
+
+The policy settles where the *shifted* error is its own resting point e*, so the integral grows
+until ``I = e*`` and ``e = 0``: the offset goes to zero whatever the vehicle, and the policy's
+network, training and export interface (SPEC 3, 9) stay the paper's. K is slow beside the learned
+loop (it settles in 2-3 s), so the loop stays stable; R keeps long legs of the payload course from
+winding it up (conditional integration). The integral survives target changes: it holds the
+vehicle's offset, which does not depend on the target.
+
+What it buys, and K, R, L, were measured, not assumed: README "Learned controllers".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from quadrl.envs.observation import E_POS
+
+POSITION_INTEGRAL_GAIN = 0.5
+"""K (1/s) [chosen: at seed 2027, the waypoint experiment's horizontal and vertical errors are
+0.0025 and 0.0005 m at 0.5 against 0.019 and 0.003 m at 1.0 (1.0 rings), and 0.5 leaves the
+settling time at 3.3 s; the paper's 6.21 s is the bound]."""
+POSITION_INTEGRAL_RADIUS_M = 0.3
+"""R: the integral accumulates only while ``|e_pos|`` is within this radius (m) [chosen:
+the static offsets are below 0.15 m; a 1 m leg of the payload course winds nothing up]."""
+POSITION_INTEGRAL_LIMIT_M = 0.3
+"""L: each entry of the integral is clipped to [-L, L] (m) [chosen: twice the largest static offset measured]."""
+
+
+class PositionIntegral:
+    """The integral of the observed position error of ``N`` vehicles, and the shifted observation."""
+
+    __slots__ = ("value", "dt")
+
+    def __init__(self, n: int, dt: float):
+        if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"control period dt = {dt!r} must be a positive number of seconds")
+        self.value = np.zeros((n, 3))
+        """``(N, 3)``: the integral (m), world axes as ``e``."""
+        self.dt = float(dt)
+
+    def reset(self, index=None) -> None:
+        """Zero every vehicle's integral, or those at ``index``."""
+        if index is None:
+            self.value[:] = 0.0
+        else:
+            self.value[index] = 0.0
+
+    def shift(self, obs: np.ndarray) -> np.ndarray:
+        """Integrate one step of observations ``(N, 12)`` (float64, as checked by the controller)
+        and return what the policy reads: a copy with ``e`` replaced by ``e + I`` (float32)."""
+        e = obs[:, E_POS]
+        # |e|^2 summed as ((x^2 + y^2) + z^2), the order the C and ONNX exports use, so that all
+        # three decide "within R" alike to the last bit (numpy's SIMD sums may pair otherwise).
+        near = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]) <= POSITION_INTEGRAL_RADIUS_M
+        self.value += np.where(near[:, None], e * (POSITION_INTEGRAL_GAIN * self.dt), 0.0)
+        np.clip(self.value, -POSITION_INTEGRAL_LIMIT_M, POSITION_INTEGRAL_LIMIT_M, out=self.value)
+        shifted = obs.astype(np.float32)
+        shifted[:, E_POS] = (e + self.value).astype(np.float32)
+        return shifted

@@ -1,0 +1,73 @@
+"""The learned controllers' position integral: its closed form, its use by the controller, and
+what it is for (no steady-state offset on vehicles other than the fixed one)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from quadrl import controllers
+from quadrl.controllers.learned import LearnedController, blocked_deterministic
+from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M, PositionIntegral)
+from quadrl.envs.observation import E_POS, OBS_SIZE
+from quadrl.eval.protocol import EvaluationConfig, evaluate
+
+
+def obs_with_error(*errors) -> np.ndarray:
+    obs = np.zeros((len(errors), OBS_SIZE))
+    obs[:, E_POS] = errors
+    return obs
+
+
+def test_the_integral_is_the_clipped_sum_of_the_error_inside_the_radius():
+    dt = 0.025
+    integral = PositionIntegral(3, dt)
+    near, far, low = (0.1, -0.2, 0.05), (0.0, 0.0, POSITION_INTEGRAL_RADIUS_M + 0.01), (0.0, 0.0, -0.29)
+    obs = obs_with_error(near, far, low)
+    for _ in range(40):
+        shifted = integral.shift(obs)
+    np.testing.assert_allclose(integral.value[0], 40 * np.array(near) * POSITION_INTEGRAL_GAIN * dt, rtol=1e-12)
+    np.testing.assert_array_equal(integral.value[1], 0.0)  # outside the radius nothing winds up
+    np.testing.assert_allclose(shifted[0, E_POS], np.array(near) + integral.value[0], rtol=1e-6)
+    assert shifted.dtype == np.float32
+    np.testing.assert_array_equal(shifted[:, 3:], obs[:, 3:])
+    for _ in range(200):  # 240 steps of -0.29 m: -0.87 m s before the clip
+        integral.shift(obs)
+    assert integral.value[2, 2] == -POSITION_INTEGRAL_LIMIT_M
+    integral.reset([0])
+    np.testing.assert_array_equal(integral.value[0], 0.0)
+    assert integral.value[2, 2] == -POSITION_INTEGRAL_LIMIT_M
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.1, float("nan"), "0.025"])
+def test_a_bad_control_period_is_refused(bad):
+    with pytest.raises(ValueError, match="dt"):
+        PositionIntegral(1, bad)
+
+
+def test_the_controller_reads_the_shifted_observation_and_can_fly_without_it():
+    with_integral = controllers.load("fully-learned")
+    without = controllers.load("fully-learned", integral=False)
+    assert with_integral.use_integral and not without.use_integral
+    obs = obs_with_error((0.05, -0.02, 0.1), (0.5, 0.5, 0.5))
+    with_integral.reset(2, 0.025)
+    without.reset(2, 0.025)
+    expected = blocked_deterministic(with_integral.actor, PositionIntegral(2, 0.025).shift(obs))
+    targets = None
+    np.testing.assert_array_equal(with_integral.act(obs, targets), expected)
+    np.testing.assert_array_equal(without.act(obs, targets), blocked_deterministic(without.actor, obs))
+    with pytest.raises(ValueError, match="integral = 'no' must be True or False"):
+        LearnedController("fully-learned", integral="no")
+
+
+@pytest.mark.parametrize("name", ["fully-learned", "fixed"])
+def test_the_integral_removes_the_steady_state_offset(name):
+    """32 waypoint flights (seed 5, one the constants were not chosen on): the network alone
+    settles centimetres off the target; with the integral, under a centimetre."""
+    config = EvaluationConfig(task="waypoint", successes=32, max_tests=32, seed=5)
+    static = evaluate(controllers.load(name, integral=False), config, progress=False).summary
+    integral = evaluate(controllers.load(name), config, progress=False).summary
+    assert static["vertical_error_mean"] > 0.02 and integral["vertical_error_mean"] < 0.01, (static, integral)
+    assert integral["horizontal_error_mean"] < 0.01 < static["horizontal_error_mean"], (static, integral)
+    assert integral["success_rate"] == 1.0
