@@ -48,7 +48,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     from quadrl import controllers
     from quadrl.eval.protocol import EvaluationConfig, evaluate
-    from quadrl.io import write_csv, write_json, write_npz
+    from quadrl.io import write_csv, write_json
 
     config = EvaluationConfig(
         task=args.task, disturbances=_disturbances(args), successes=args.successes, max_tests=args.max_tests,
@@ -60,10 +60,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     write_csv(out / "tests.csv", result.rows)
     write_json(out / "summary.json", result.summary)
     if args.trajectories:
-        write_npz(
-            out / "trajectories.npz",
-            **{f"{key}_{t['test']}": t[key] for t in result.trajectories for key in ("position", "euler", "error")},
-        )
+        from quadrl.eval.trajectories import write_trajectories
+
+        write_trajectories(out / "trajectories.npz", result.trajectories)
     print(_summary_table(result.summary))
     print(f"wrote {out}/tests.csv and {out}/summary.json")
     return 0
@@ -344,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(ev, "--policy", default=None, metavar="PATH", check=_input_path, help=POLICY_HELP)
     _arg(ev, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
     _arg(ev, "--no-integral", action="store_true", help=INTEGRAL_HELP)
-    _arg(ev, "--trajectories", action="store_true", help="also write every flight's trajectory (trajectories.npz)")
+    _arg(ev, "--trajectories", action="store_true", help="also write every flight's trajectory (trajectories.npz, the format of quadrl.eval.trajectories)")
     _arg(ev, "--out", default=None, check=checks.output_dir,
          help="output folder, created if missing (default results/evaluate/CONTROLLER-TASK[-disturbed])")
     _arg(ev, "--quiet", action="store_true", help="no progress bar")

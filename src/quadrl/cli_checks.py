@@ -29,9 +29,15 @@ class OptionError(ValueError):
     """A command-line option with a value that is not allowed."""
 
 
+SHOW_MAX = 160
+"""Longest value an error message repeats whole [chosen: a deep temporary path fits (a test's
+under pytest-xdist is about 100 characters; at 80 it was cut and the user lost its end); a
+pasted blob does not]."""
+
+
 def _show(value) -> str:
     text = repr(str(value)) if isinstance(value, Path) else repr(value)
-    return text if len(text) <= 80 else text[:77] + "..."
+    return text if len(text) <= SHOW_MAX else text[: SHOW_MAX - 3] + "..."
 
 
 def integer(minimum: int, maximum: int | None = None, why: str = "") -> Check:

@@ -62,7 +62,7 @@ AXES: dict[str, Axis] = {
              "motor delay (paper 0.5)", lambda v: {"motor_delay": v}),
         Axis("latency", (0, 1, 2, 3, 4), "control steps", "action latency (paper 0)",
              lambda v: {"latency": v}, integer=True),
-        Axis("wind", (0.0, 0.025, 0.05, 0.075, 0.1, 0.15), "fraction of the weight",
+        Axis("wind", (0.0, 0.05, 0.1, 0.15, 0.2, 0.25), "fraction of the weight",
              "steady horizontal wind, direction drawn per test", lambda v: {"wind": {"strength": v}}),
         Axis("gust", (0.0, 0.05, 0.1, 0.15, 0.2, 0.3), "std, fraction of the weight",
              "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),

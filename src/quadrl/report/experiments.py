@@ -21,7 +21,8 @@ from tqdm.auto import tqdm
 
 from quadrl import controllers
 from quadrl.eval.protocol import EvaluationConfig, EvaluationResult, config_record, evaluate
-from quadrl.io import write_csv, write_json, write_npz
+from quadrl.eval.trajectories import TRAJECTORY_KEYS, read_trajectories, write_trajectories
+from quadrl.io import write_csv, write_json
 
 CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
 """In the paper's order; ``fixed`` is the benchmark trained on the fixed vehicle only."""
@@ -148,15 +149,9 @@ def _parse(value: str):
 def _save(folder: Path, result: EvaluationResult) -> None:
     write_csv(folder / "tests.csv", result.rows)
     if result.trajectories:
-        arrays = {"test": np.array([t["test"] for t in result.trajectories]), "success": np.array([t["success"] for t in result.trajectories]),
-                  "dt": np.array(result.trajectories[0]["dt"])}
-        for k, flight in enumerate(result.trajectories):
-            arrays.update({f"{key}_{k}": flight[key].astype(np.float32) for key in TRAJECTORY_KEYS})
-        write_npz(folder / "trajectories.npz", **arrays)
+        write_trajectories(folder / "trajectories.npz", result.trajectories)
     write_json(folder / "summary.json", result.summary)  # last: its presence marks the job done
 
-
-TRAJECTORY_KEYS = ("position", "euler", "error")
 
 
 def _load(folder: Path, controller: str, evaluation: EvaluationConfig, expected_fingerprint: str) -> EvaluationResult | None:
@@ -176,10 +171,7 @@ def _load(folder: Path, controller: str, evaluation: EvaluationConfig, expected_
         rows = [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
     trajectories = []
     if evaluation.record_trajectories:
-        with np.load(folder / "trajectories.npz") as data:
-            trajectories = [{"test": int(test), "success": bool(ok), "dt": float(data["dt"]),
-                             **{key: data[f"{key}_{k}"].astype(np.float64) for key in TRAJECTORY_KEYS}}
-                            for k, (test, ok) in enumerate(zip(data["test"], data["success"]))]
+        trajectories = read_trajectories(folder / "trajectories.npz")
     return EvaluationResult(controller, evaluation, rows, summary, trajectories)
 
 
