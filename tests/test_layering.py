@@ -28,13 +28,11 @@ FORBIDDEN = {
 controllers -> rl, tune -> eval -> pipeline -> report -> cli; README "Layout"]."""
 
 
-KNOWN_CYCLES = [
-    ["quadrl.deploy", "quadrl.deploy.policy", "quadrl.deploy"],
-]
+KNOWN_CYCLES: list[list[str]] = []
 """Cycles still there, each with its way out, so that this list only shrinks (the test fails
-when one goes away, to have it removed here). ``quadrl.deploy.policy`` reads ``EXPORTABLE``
-from its package's ``__init__``, which imports ``deploy.policy`` inside ``export``: moving
-``EXPORTABLE`` into a submodule (``deploy/policy.py`` itself) ends it."""
+when one goes away, to have it removed here). Empty since ``EXPORTABLE`` moved to
+``deploy/formats.py`` (``deploy.policy`` read it from its package's ``__init__``, which imports
+``deploy.policy``)."""
 
 
 def module_names(src: Path = SRC) -> dict[str, Path]:

@@ -19,10 +19,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-EXPORTABLE = ("fully-learned", "fixed", "cascade")
-"""Controllers that can be exported: the learned ones, a policy file drives them."""
-FORMATS = ("onnx", "c", "safetensors")
-"""Export formats."""
+from quadrl.deploy.formats import EXPORTABLE, FORMATS
 
 
 def output_paths(fmt: str, out: str | Path) -> list[Path]:

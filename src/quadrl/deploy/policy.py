@@ -34,7 +34,7 @@ from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
 from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
                                                   POSITION_INTEGRAL_RADIUS_M)
-from quadrl.deploy import EXPORTABLE
+from quadrl.deploy.formats import EXPORTABLE
 
 OBS_SIZE = 12  # [SPEC 3]
 CONTROL_DT_S = 1.0 / 40.0

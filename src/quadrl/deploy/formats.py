@@ -1,0 +1,7 @@
+"""What can be exported, and to what: plain names, so that the CLI, the package and its
+exporters read them without importing each other."""
+
+EXPORTABLE = ("fully-learned", "fixed", "cascade")
+"""Controllers that can be exported: the learned ones, a policy file drives them."""
+FORMATS = ("onnx", "c", "safetensors")
+"""Export formats."""
