@@ -146,10 +146,17 @@ def _provenance(config: ReproduceConfig) -> list[tuple[str, str]]:
         if meta_file.exists():
             meta = json.loads(meta_file.read_text())
             lines.append((LABELS[name], f"`{policy.name}`: preset {meta.get('preset')}, best of {meta.get('runs', 1)} run(s), "
-                                        f"{meta.get('episodes')} episodes, {meta.get('wall_time_s', 0) / 60:.0f} min of training"))
+                                        f"{meta.get('episodes')} episodes, {meta.get('wall_time_s', 0) / 60:.0f} min of training; "
+                                        + INTEGRAL_TEXT))
         else:
-            lines.append((LABELS[name], f"`{policy}`"))
+            lines.append((LABELS[name], f"`{policy}`; " + INTEGRAL_TEXT))
     return lines
+
+
+INTEGRAL_TEXT = ("flown with the position integral (the policy reads the target shifted by the integral of its position "
+                 "error, K = 0.5 /s within 0.3 m; README deviation 20), which removes the static policy's steady-state "
+                 "offset; `quadrl evaluate --no-integral` flies the network alone, as the paper does")
+"""How the learned controllers fly in every experiment of the report [chosen, issue 12]."""
 
 
 def _fixed_text(results: Results) -> str:
