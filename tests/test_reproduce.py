@@ -45,7 +45,8 @@ def tiny_report(tmp_path_factory):
 
 def test_reproduce_has_the_robustness_section(tiny_report):
     out = tiny_report
-    with open(out / "stress" / "stress.csv", newline="") as f:
+    assert not (out / "stress").exists()  # quadrl stress's own default folder stays untouched
+    with open(out / "stress-suite" / "stress.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert {r["axis"] for r in rows} == set(AXES)
     assert all(int(r["tests"]) == 2 for r in rows)

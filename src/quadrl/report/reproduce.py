@@ -7,6 +7,7 @@ Writes, under ``out`` (default ``results/``)::
     experiments/CONTROLLER/EXPERIMENT/trajectories.npz           waypoint and payload: every flight
     experiments/CONTROLLER/map-EXPERIMENT/...                    the success-map sweeps
     tables/{waypoint,payload,waypoint-disturbed,payload-undisturbed,failures}.csv
+    tables/{stress,randomization,agile}.csv, stress-suite/...      the robustness section (SPEC 10)
     figures/*.png
     report.md, report.html (self-contained), reproduce.json (what ran, how long, which commit)
 

@@ -140,6 +140,12 @@ def randomization_rows(rows: list[dict]) -> list[dict]:
     return out
 
 
+SUITE_FOLDER = "stress-suite"
+"""Where the section's stress suite runs under ``--out``: apart from ``results/stress``, where
+``quadrl stress`` writes by default, so that neither command replaces the other's results
+(``quadrl reproduce`` after ``quadrl stress`` used to replace its 200-test run with its own 50)."""
+
+
 def run_robustness(config, out: str | Path, *, progress: bool = True, resume: bool = False,
                    stress_tests: int = STRESS_TESTS, workers: int | None = None) -> dict:
     """Run the suite and the agile experiments; returns the rows and files of the section."""
@@ -147,7 +153,7 @@ def run_robustness(config, out: str | Path, *, progress: bool = True, resume: bo
 
     out = Path(out)
     names = robustness_controllers(config.controllers)
-    suite = stress(StressConfig(controllers=names, tests=stress_tests, seed=config.seed), out / "stress",
+    suite = stress(StressConfig(controllers=names, tests=stress_tests, seed=config.seed), out / SUITE_FOLDER,
                    progress=progress, resume=resume, workers=workers, command="quadrl reproduce (robustness section)")
     agile = run_agile(config, names, out, resume=resume)
     tables = {
@@ -159,7 +165,7 @@ def run_robustness(config, out: str | Path, *, progress: bool = True, resume: bo
         if rows:
             write_csv(out / "tables" / f"{name}.csv", rows)
     (out / "figures").mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(out / "stress" / "stress.png", out / "figures" / "stress.png")
+    shutil.copyfile(out / SUITE_FOLDER / "stress.png", out / "figures" / "stress.png")
     return {"tables": tables, "stress_tests": stress_tests, "controllers": list(names),
             "stress_wall_time_s": suite["wall_time_s"], "agile": {f"{c}/{e}": s for (c, e), s in agile.items()},
             "thresholds": suite["thresholds"]}
