@@ -26,7 +26,7 @@ from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITI
                                                   POSITION_INTEGRAL_RADIUS_M)
 from quadrl.deploy import EXPORTABLE, export
 from quadrl.deploy.c_export import CFLAGS, CController, CPolicy, compile_shared, to_c
-from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, synthetic_observations
+from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, replay, synthetic_observations
 from quadrl.deploy.policy import ExportedPolicy, layers_of, read_policy
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 from quadrl.policy.actor import Actor
@@ -170,15 +170,7 @@ def _replay(policy: CPolicy, obs_steps, yaw_steps=None):
 
 def _python(reference: LearnedController, obs_steps, yaw_steps=None):
     """Actions and integrals (None without) of the Python controller over the same steps."""
-    n = obs_steps.shape[1]
-    reference.reset(n, DT)
-    actions, integrals = [], []
-    for t, obs in enumerate(obs_steps):
-        yaw = np.zeros(n) if yaw_steps is None else np.asarray(yaw_steps[t], np.float64)
-        actions.append(reference.act(obs, Targets(np.zeros((n, 3)), yaw, np.zeros(n, bool))))
-        if reference.integral is not None:
-            integrals.append(reference.integral.value.copy())
-    return np.stack(actions), (np.stack(integrals) if integrals else None)
+    return replay(reference, obs_steps, DT, yaw_steps, (lambda c: c.integral.value) if reference.use_integral else None)
 
 
 def test_c_flies_as_the_learned_controller_step_by_step(libraries, reference, flights):

@@ -25,7 +25,7 @@ from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITI
 from quadrl.deploy import EXPORTABLE, export
 from quadrl.deploy.onnx_export import (GAINS_KEY, INTEGRAL_KEY, OPSET, PROVENANCE_KEY, RATE_KEY, OnnxController,
                                        onnx_metadata, session, to_onnx)
-from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, synthetic_observations
+from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, replay, synthetic_observations
 from quadrl.deploy.policy import ExportedPolicy, file_sha256, layers_of
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 from quadrl.policy.actor import Actor
@@ -152,17 +152,12 @@ def test_the_integral_graph_matches_python_for_any_state(onnx_files, reference, 
 
 
 def _fly(controller, obs_steps, yaw_steps=None):
-    """Actions ``(T, N, 4)`` and integrals ``(T, N, 3)`` of a controller (OnnxController or
-    LearnedController) flown from a reset over the observations ``(T, N, 12)``."""
-    n = obs_steps.shape[1]
-    controller.reset(n, DT)
-    actions, integrals = [], []
-    for t, obs in enumerate(obs_steps):
-        yaw = np.zeros(n) if yaw_steps is None else np.asarray(yaw_steps[t], np.float64)
-        actions.append(controller.act(obs, Targets(np.zeros((n, 3)), yaw, np.zeros(n, bool))))
-        value = controller.integral
-        integrals.append(np.array(getattr(value, "value", value), dtype=np.float64))
-    return np.stack(actions), np.stack(integrals)
+    """Actions and integrals of an OnnxController (integral: its state array) or a
+    LearnedController (its PositionIntegral's value) over the observations ``(T, N, 12)``."""
+    def integral(c):
+        return c.integral if isinstance(c.integral, np.ndarray) else c.integral.value
+
+    return replay(controller, obs_steps, DT, yaw_steps, integral)
 
 
 def test_onnx_flies_as_the_learned_controller_step_by_step(onnx_files, reference, flights):

@@ -120,3 +120,19 @@ def offset_sequences(steps: int = 600, n: int = 64, seed: int = 0) -> np.ndarray
     e[:, swing] *= 1.0 + 0.8 * np.sin(2.0 * np.pi * t / 97.0)  # in and out of the radius
     obs[..., E_POS] = e
     return obs.astype(np.float32)
+
+
+def replay(controller: Controller, obs_steps: np.ndarray, dt: float, yaw_steps: np.ndarray | None = None,
+           integral=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Fly ``controller`` from a reset over recorded observations ``(T, N, 12)`` (target at the
+    origin; yaw ``(T, N)`` or 0): its actions ``(T, N, 4)`` and, where ``integral(controller)``
+    is given, the position integral ``(T, N, 3)`` after each step (else None)."""
+    n = obs_steps.shape[1]
+    controller.reset(n, dt)
+    actions, integrals = [], []
+    for t, obs in enumerate(obs_steps):
+        yaw = np.zeros(n) if yaw_steps is None else np.asarray(yaw_steps[t], np.float64)
+        actions.append(controller.act(obs, Targets(np.zeros((n, 3)), yaw, np.zeros(n, bool))))
+        if integral is not None:
+            integrals.append(np.array(integral(controller), dtype=np.float64))
+    return np.stack(actions), (np.stack(integrals) if integrals else None)
