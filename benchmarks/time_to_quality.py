@@ -36,7 +36,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as `quadrl train` runs, b
 TARGETS = {"horizontal_error_mean": 0.022, "vertical_error_mean": 0.016, "settling_time_mean": 6.21}
 """Upper bounds on the waypoint experiment's figures [paper 5, SPEC 8: the fully learned row]."""
 PAYLOAD_SUCCESS_TARGET = 0.95
-"""Lower bound on payload-course success with disturbances [issue 12]."""
+"""Lower bound on payload-course success with disturbances [chosen: issue 12's target, above the paper's 65.8%]."""
 
 
 def evaluate_actor(state, config, tests: int, seed: int, folder: Path, integral: bool) -> dict:

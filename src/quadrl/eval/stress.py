@@ -76,7 +76,9 @@ AXES: dict[str, Axis] = {
 }
 """Every stress axis by name, in the order of the figure's panels. The ladders [chosen] start at
 the paper's condition and were set from a 40-test run of every shipped controller so that each
-goes on past the level where the best of them falls below 50%, with its steps where they part."""
+goes on past the level where the best of them falls below 50%, with its steps where they part.
+The wind ladder was moved up (0.025-0.15 to 0.05-0.25 of the weight) once the learned controllers
+flew with their position integral: the fixed-vehicle policy then held 68% at 0.15 (200 tests)."""
 
 DEFAULT_TESTS = 200
 """Tests per controller, axis and level [SPEC 10: N tests, default 200]."""
