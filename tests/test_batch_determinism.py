@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from quadrl.controllers.base import Targets
-from quadrl.controllers.learned import LEARNED, LearnedController, blocked_deterministic
+from quadrl.controllers.learned import PAPER_LEARNED, LearnedController, blocked_deterministic
 from quadrl.rl.train import make_env
 
 SIZES = (1, 2, 3, 5, 7, 64, 127, 128, 129, 300)
@@ -47,7 +47,7 @@ def _act(controller: LearnedController, obs: np.ndarray, targets: Targets) -> np
     return controller.act(obs, targets)
 
 
-@pytest.mark.parametrize("name", LEARNED)
+@pytest.mark.parametrize("name", PAPER_LEARNED)
 @pytest.mark.parametrize("source", ["random", "recorded"])
 def test_every_batch_size_gives_the_same_bits(name, source):
     rng = np.random.default_rng(0)
@@ -65,7 +65,7 @@ def test_every_batch_size_gives_the_same_bits(name, source):
             np.testing.assert_array_equal(got[1:], reference[: n - 1], err_msg=f"{name}, batch {n}, shifted by one row")
 
 
-@pytest.mark.parametrize("name", LEARNED)
+@pytest.mark.parametrize("name", PAPER_LEARNED)
 def test_blocked_inference_equals_the_batch_of_128_and_any_thread_count(name):
     """The experiments were run at batch 128, one block: the actions (and every published
     number) are those of before the blocks; and the thread count of the process changes

@@ -176,6 +176,12 @@ def validate_train(args: argparse.Namespace) -> None:
     os.environ.setdefault("OMP_WAIT_POLICY", TRAIN_OMP_WAIT_POLICY)  # before anything below imports torch
     if args.velocity_gains is not None and args.controller != "cascade":
         raise ValueError(f"velocity_gains (--velocity-gains) is for the cascade only, not controller = {args.controller!r}")
+    if args.preset is None:
+        args.preset = "adaptive" if args.controller == "adaptive" else "fast"
+    if args.episodes is not None and args.env_steps is not None:
+        raise ValueError("--episodes and --env-steps are two budgets: give one of them")
+    if args.history is not None and args.controller != "adaptive":
+        raise ValueError(f"--history is for the adaptive controller only, not --controller {args.controller}")
     if args.backend == "ray":
         _require_ray("--backend ray")
     if args.velocity_gains is not None:
@@ -199,9 +205,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     from quadrl.rl.sac import preset
     from quadrl.rl.train import TrainConfig, train
 
-    overrides = {"episodes": args.episodes} if args.episodes is not None else {}
+    overrides = {}
+    if args.episodes is not None:
+        overrides = {"episodes": args.episodes, "env_steps": 0}  # episodes become the budget, whatever the preset counted
+    if args.env_steps is not None:
+        overrides = {"env_steps": args.env_steps}
+    adaptive = None
+    if args.controller == "adaptive":
+        from quadrl.rl.adaptive import AdaptiveConfig
+
+        adaptive = AdaptiveConfig(history=8 if args.history is None else args.history)
     config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed,
-                         velocity_gains=args.velocity_gains)
+                         velocity_gains=args.velocity_gains, adaptive=adaptive)
     if args.runs == 1 and args.backend == "local":
         state = train(config, out, resume=args.resume, progress=not args.quiet, device=args.device)
         last = state.metrics[-1] if state.metrics else {}
@@ -372,9 +387,11 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Train a learned controller with SAC; writes policy.safetensors, metrics.csv and a checkpoint "
                                     "under --out (run-K/ folders and selection.json with --runs > 1).")
     _arg(tr, "--controller", required=True, choices=names.LEARNED_CONTROLLERS, help="controller to train (required)")
-    _arg(tr, "--preset", default="fast", choices=names.SAC_PRESETS,
-         help="hyperparameters (default %(default)s; paper = SPEC 7 exactly)")
-    _arg(tr, "--episodes", type=int, default=None, check=count, help="episodes, >= 1 (default: the preset's)")
+    _arg(tr, "--preset", default=None, choices=names.SAC_PRESETS,
+         help="hyperparameters (default: fast, and adaptive for the adaptive controller; paper = SPEC 7 exactly)")
+    _arg(tr, "--episodes", type=int, default=None, check=count, help="episodes to train for, >= 1 (default: the preset's budget)")
+    _arg(tr, "--env-steps", type=int, default=None, check=count,
+         help="transitions to train for instead, all vehicles together, >= 1 (default: the preset's budget; the adaptive preset's is 1500000)")
     _arg(tr, "--runs", type=int, default=1, check=count,
          help="independent runs, >= 1 (default %(default)s); more than one selects the best on the payload course")
     _arg(tr, "--seed", type=int, default=0, check=seed,
@@ -382,6 +399,8 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(tr, "--backend", default="local", choices=names.BACKENDS, help="local processes or Ray tasks (default %(default)s)")
     _arg(tr, "--device", default=None, choices=("cpu", "cuda"),
          help="where the networks learn (default: cuda when torch sees a GPU, else cpu); the simulator runs on the CPU")
+    _arg(tr, "--history", type=int, default=None, check=checks.integer(0, 64),
+         help="adaptive only: past control steps the policy sees, 0 to 64 (default 8; 0 is the ablation without a history)")
     _arg(tr, "--velocity-gains", default=None,
          help="cascade only: the velocity PID's gains, a file or a shipped name (default: the shipped tuned-velocity)")
     _arg(tr, "--resume", action="store_true", help="continue from the checkpoint(s) in --out")

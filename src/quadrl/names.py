@@ -18,19 +18,19 @@ ENV_ENTRY_POINTS = {
 TASKS = ("waypoint", "payload")
 """Experiments of ``quadrl evaluate`` (``quadrl.eval.protocol.TASKS``)."""
 
-CONTROLLERS = ("cascade", "fixed", "fully-learned", "hover", "pose-pid", "raptor", "velocity-pid")
+CONTROLLERS = ("adaptive", "cascade", "fixed", "fully-learned", "hover", "pose-pid", "raptor", "velocity-pid")
 """What ``quadrl.controllers.load`` builds (``quadrl.controllers.available()``, sorted)."""
 
 PID_CONTROLLERS = ("pose-pid", "velocity-pid")
 """Controllers with a gains file, tuned by ``quadrl tune`` (``controllers.gains.CONTROLLER_KINDS``)."""
 
-LEARNED_CONTROLLERS = ("fully-learned", "fixed", "cascade")
+LEARNED_CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
 """Controllers ``quadrl train`` trains (``quadrl.controllers.learned.LEARNED``)."""
 
 REPORT_CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
 """What ``quadrl reproduce`` compares, in the paper's order (``quadrl.report.experiments.CONTROLLERS``)."""
 
-SAC_PRESETS = ("fast", "paper", "quick")
+SAC_PRESETS = ("adaptive", "fast", "paper", "quick")
 """SAC hyperparameter presets (``quadrl.rl.sac.PRESETS``, sorted)."""
 
 BACKENDS = ("local", "ray")

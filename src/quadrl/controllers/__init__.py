@@ -2,8 +2,8 @@
 
 ``hover`` (open loop, every motor at 5323 RPM), ``pose-pid`` (tuned gains; ``gains="paper-pose"``
 for the paper's, or ``gains=PATH`` of a gains file), ``velocity-pid`` (holds zero velocity; the
-cascade's inner loop), and the SAC policies ``fully-learned``, ``fixed`` and ``cascade``
-(``policy=PATH`` for one of your own).
+cascade's inner loop), the SAC policies ``fully-learned``, ``fixed`` and ``cascade`` of the
+paper and ``adaptive`` (history-based, both vehicle families; ``policy=PATH`` for one of your own).
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ _FACTORIES: dict[str, Callable[..., Controller]] = {
     "fully-learned": _learned("fully-learned"),
     "fixed": _learned("fixed"),
     "cascade": _learned("cascade"),
+    "adaptive": _learned("adaptive"),
     "raptor": _raptor,
 }
 

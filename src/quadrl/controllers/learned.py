@@ -1,7 +1,9 @@
 """Learned controllers: a trained SAC actor, deterministic (``tanh`` of its mean), 40 Hz.
 
 ``fully-learned`` and ``fixed`` map the observation straight to the four motors; ``cascade``
-maps it to velocity setpoints that the velocity PID turns into motor commands (paper 3.1).
+maps it to velocity setpoints that the velocity PID turns into motor commands (paper 3.1);
+``adaptive`` maps the observation and a window of its last observations and actions to the four
+motors, at any control rate (trained at 40 and 100 Hz, :mod:`quadrl.rl.adaptive`).
 Policies are the ``policy.safetensors`` files ``quadrl train`` writes (format in
 :mod:`quadrl.policy.file`: tensors and a JSON header, nothing that runs code); the shipped
 ones live in ``quadrl/data/policies``.
@@ -24,8 +26,13 @@ from quadrl.controllers.pose_pid import VelocityPID
 from quadrl.controllers.velocity_commands import velocity_to_motors
 from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
+from quadrl.policy.history import HistoryWindow
 
-LEARNED = ("fully-learned", "fixed", "cascade")
+PAPER_LEARNED = ("fully-learned", "fixed", "cascade")
+"""The paper's three learned controllers [paper 3.1]."""
+LEARNED = (*PAPER_LEARNED, "adaptive")
+"""Every learned controller: the paper's three and the adaptive one, which also reads a window of
+its recent observations and actions (:mod:`quadrl.policy.history`)."""
 
 INFERENCE_BLOCK = 128
 """Rows per forward pass of the actor [chosen]. The matrix kernels oneDNN/MKL pick depend on the
@@ -62,7 +69,7 @@ def _trained_gains(metadata: dict, path: Path) -> PIDGains | None:
 
 @torch.no_grad()
 def blocked_deterministic(actor: Actor, obs: np.ndarray, block: int = INFERENCE_BLOCK) -> np.ndarray:
-    """``actor.deterministic`` of every row of ``obs`` ``(N, 12)``, computed in blocks of exactly
+    """``actor.deterministic`` of every row of ``obs`` ``(N, width)``, computed in blocks of exactly
     ``block`` rows (the last zero-padded), as float32 ``(N, 4)``: the same bits for a row
     whatever ``N`` is."""
     n = obs.shape[0]
@@ -90,10 +97,16 @@ class LearnedController:
             raise ValueError(f"integral = {integral!r} must be True or False")
         self.name = name
         path = shipped_policy_path(name) if policy is None else as_policy_path(policy)
+        if policy is None and not path.exists() and name not in PAPER_LEARNED:
+            raise ValueError(f"no {name!r} policy is shipped yet: train one with `quadrl train --controller {name}` "
+                             f"and load it with policy=PATH (quadrl evaluate/stress/render --policy PATH)")
         self.actor, self.metadata = load_actor(path, name)
         self.pid = VelocityPID(_trained_gains(self.metadata, path)) if name == "cascade" else None
+        self.history = int(self.metadata.get("history", 0)) if name == "adaptive" else None
+        """The adaptive controller's window (control steps); None for the paper's controllers."""
         self.use_integral = bool(integral)
         self.integral: PositionIntegral | None = None
+        self.window: HistoryWindow | None = None
         self.n: int | None = None
 
     def reset(self, n: int, dt: float) -> None:
@@ -101,10 +114,20 @@ class LearnedController:
         self.integral = PositionIntegral(n, dt) if self.use_integral else None
         if self.pid is not None:
             self.pid.reset(n, dt)
+        self.window = HistoryWindow(n, self.history, dt) if self.history is not None else None
+        self._fresh = True
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         obs = check_observations(obs, self.n, self.name)
-        action = blocked_deterministic(self.actor, obs if self.integral is None else self.integral.shift(obs))
+        seen = obs if self.integral is None else self.integral.shift(obs)
+        if self.window is None:
+            action = blocked_deterministic(self.actor, seen)
+        else:
+            if self._fresh:  # the first step of these flights: the window holds what is seen now
+                self.window.reset(np.arange(self.n), seen)
+                self._fresh = False
+            action = blocked_deterministic(self.actor, self.window.inputs(seen))
+            self.window.push(seen, action)
         if self.pid is None:
             return action
         return velocity_to_motors(self.pid, obs, action, targets)

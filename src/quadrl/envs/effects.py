@@ -191,6 +191,10 @@ class SensorNoiseEffect(Effect):
         self.rngs[i] = np.random.default_rng([int(seed), NOISE_STREAM])
         self._used[i] = NOISE_BLOCK_STEPS  # the next observation draws a fresh block
 
+    def set(self, index, settings):
+        super().set(index, settings)
+        self._used[index] = NOISE_BLOCK_STEPS  # the rest of a block drawn at the old sigma is not used
+
     def observe(self, core, obs):
         sigma = self.values["sigma"]
         for i in np.flatnonzero(self._used >= NOISE_BLOCK_STEPS):

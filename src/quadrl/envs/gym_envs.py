@@ -124,7 +124,10 @@ class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
                 raise ValueError(f"seed must be an int or a list of {self.num_envs} ints, got {len(seeds)}")
             for i, s in enumerate(seeds):
                 self.core.seed(i, s)
-        self.core.reset(np.arange(self.num_envs), options)
+        if options is None:
+            self._reset_vehicles(np.arange(self.num_envs))
+        else:
+            self.core.reset(np.arange(self.num_envs), options)
         self._needs_reset[:] = False
         return self.core.observe(), self._info(np.zeros(self.num_envs, bool), np.zeros(self.num_envs, bool))
 
@@ -139,13 +142,18 @@ class QuadrotorVectorEnv(gymnasium.vector.VectorEnv):
         actions[resetting] = 0.0  # ignored: those vehicles start a new episode
         reward, terminated, truncated = self.core.step(actions)
         if resetting.size and self.autoreset:
-            self.core.reset(resetting)
+            self._reset_vehicles(resetting)
             reward[resetting] = 0.0
             terminated[resetting] = False
             truncated[resetting] = False
         if self.autoreset:
             self._needs_reset = terminated | truncated
         return self.core.observe(), reward, terminated, truncated, self._info(terminated, truncated)
+
+    def _reset_vehicles(self, index: np.ndarray) -> None:
+        """Start new episodes for the vehicles at ``index`` (the autoreset, and ``reset`` without
+        options); a training environment that draws each episode's conditions overrides it."""
+        self.core.reset(index)
 
     def _info(self, terminated, truncated) -> dict[str, np.ndarray]:
         info = self.core.info()

@@ -89,9 +89,14 @@ policy at 1200 against 300 vehicles a batch, 266 against 167 for the pose PID]."
 
 
 def default_controllers() -> tuple[str, ...]:
-    """Every shipped controller the suite compares (RAPTOR too where its extra is installed)."""
+    """Every shipped controller the suite compares (the adaptive one once a policy of it ships;
+    RAPTOR where its extra is installed)."""
     names = ["fully-learned", "cascade", "fixed", "pose-pid"]
+    from quadrl.controllers.learned import shipped_policy_path
     from quadrl.controllers.raptor import raptor_available
+
+    if shipped_policy_path("adaptive").exists():
+        names.append("adaptive")
 
     if raptor_available():
         names.append("raptor")
@@ -191,7 +196,7 @@ class StressConfig:
         return self.controllers or default_controllers()
 
 
-POLICY_CONTROLLERS = ("fully-learned", "fixed", "cascade")
+POLICY_CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
 """Controllers ``StressConfig.policy`` (``--policy``) can replace the shipped policy of."""
 GAINS_CONTROLLERS = ("pose-pid", "velocity-pid", "cascade")
 """Controllers ``StressConfig.gains`` (``--gains``) can replace the gains of: the PIDs' own, the

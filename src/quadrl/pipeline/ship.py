@@ -17,7 +17,7 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-from quadrl.controllers.learned import shipped_policy_path
+from quadrl.controllers.learned import LEARNED, shipped_policy_path
 from quadrl.io import git_commit, write_csv, write_json
 from quadrl.policy.file import load_policy
 from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
@@ -42,6 +42,8 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
         "runs": 1 if selection is None else len(selection["policies"]), "selection": selection,
         "last_test_point": curve[-1] if curve else None,
     }
+    if config.adaptive is not None:  # its window and its training distribution, as trained
+        meta["adaptive"] = config.adaptive.to_dict()
     write_json(target.with_suffix(".json"), meta)
     shutil.copyfile(run_dir / "metrics.csv", target.with_suffix(".metrics.csv"))
     write_csv(target.with_suffix(".runs.csv"), runs_metrics([run_dir] if selection is None else [Path(p).parent for p in selection["policies"]]))
@@ -61,7 +63,7 @@ def runs_metrics(run_dirs: list[Path]) -> list[dict]:
 def main() -> None:
     parser = argparse.ArgumentParser(description="ship a trained run as a named controller")
     parser.add_argument("run_dir")
-    parser.add_argument("name", choices=("fully-learned", "fixed", "cascade"))
+    parser.add_argument("name", choices=LEARNED)
     parser.add_argument("--command", required=True, help="the command that trained it")
     parser.add_argument("--selection", default=None, help="selection.json of a multi-run training (RUN_DIR: the selected run)")
     args = parser.parse_args()

@@ -31,13 +31,14 @@ from typing import Any
 import torch
 
 from quadrl.policy.actor import Actor
+from quadrl.policy.history import input_width
 
 FORMAT = "quadrl-policy"
 VERSION = 1
 SUFFIX = ".safetensors"
 OBS_DIM = 12  # [SPEC 3]
 ACT_DIM = 4  # [SPEC 3]
-CONTROLLERS = ("fully-learned", "fixed", "cascade")
+CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
 _MAX_HEADER = 1 << 20
 """A policy's header is a few kB; a longer one is not a policy (and is not read)."""
 
@@ -73,7 +74,7 @@ def save_policy(path: str | Path, actor: torch.nn.Module, metadata: dict) -> Pat
 
     from quadrl.io import atomic_write_bytes
 
-    meta = {"format": FORMAT, "version": VERSION, "obs_dim": OBS_DIM, "act_dim": ACT_DIM, **metadata}
+    meta = {"format": FORMAT, "version": VERSION, "obs_dim": expected_obs_dim(metadata), "act_dim": ACT_DIM, **metadata}
     for key in ("controller", "hidden"):
         if key not in meta:
             raise ValueError(f"save_policy: metadata must hold {key!r}")
@@ -83,6 +84,14 @@ def save_policy(path: str | Path, actor: torch.nn.Module, metadata: dict) -> Pat
     data = save(tensors, metadata={"quadrl": header})
     _check(Path(path), *_parse(Path(path), data))  # never write a file load_policy would refuse
     return atomic_write_bytes(path, data)
+
+
+def expected_obs_dim(meta: dict) -> int:
+    """The actor input width a policy's metadata implies: SPEC 3's 12, or the adaptive
+    controller's window (:func:`quadrl.policy.history.input_width` of its ``history``)."""
+    if meta.get("controller") == "adaptive":
+        return input_width(meta.get("history"))
+    return OBS_DIM
 
 
 def _plain(value):
@@ -174,9 +183,13 @@ def _check(path: Path, state: dict, meta: Any) -> None:
     hidden = meta.get("hidden")
     if not (isinstance(hidden, list) and hidden and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hidden)):
         raise _fail(path, f"has hidden = {hidden!r}; it must be a list of positive layer sizes")
-    if (meta.get("obs_dim"), meta.get("act_dim")) != (OBS_DIM, ACT_DIM):
-        raise _fail(path, f"maps {meta.get('obs_dim')!r} observations to {meta.get('act_dim')!r} actions, not {OBS_DIM} to {ACT_DIM}")
-    expected = actor_shapes(hidden)
+    try:
+        obs_dim = expected_obs_dim(meta)
+    except ValueError as e:
+        raise _fail(path, f"has an adaptive window that is not one ({e})") from None
+    if (meta.get("obs_dim"), meta.get("act_dim")) != (obs_dim, ACT_DIM):
+        raise _fail(path, f"maps {meta.get('obs_dim')!r} observations to {meta.get('act_dim')!r} actions, not {obs_dim} to {ACT_DIM}")
+    expected = actor_shapes(hidden, obs_dim)
     got = {k: tuple(v.shape) for k, v in state.items()}
     if set(got) != set(expected):
         missing, extra = sorted(set(expected) - set(got)), sorted(set(got) - set(expected))

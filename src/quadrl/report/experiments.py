@@ -27,7 +27,8 @@ from quadrl.io import write_csv, write_json
 CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
 """In the paper's order; ``fixed`` is the benchmark trained on the fixed vehicle only."""
 
-LABELS = {"fully-learned": "fully learned", "cascade": "cascade", "pose-pid": "pose PID", "fixed": "fixed-vehicle SAC"}
+LABELS = {"fully-learned": "fully learned", "cascade": "cascade", "pose-pid": "pose PID", "fixed": "fixed-vehicle SAC",
+          "adaptive": "adaptive"}
 
 
 @dataclass(frozen=True)

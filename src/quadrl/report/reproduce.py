@@ -30,7 +30,7 @@ from pathlib import Path
 
 
 from quadrl import __version__
-from quadrl.controllers.learned import LEARNED, shipped_policy_path
+from quadrl.controllers.learned import PAPER_LEARNED, shipped_policy_path
 from quadrl.io import (
     atomic_write_bytes,
     atomic_write_text,
@@ -363,7 +363,9 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
     for name, rows in table_rows.items():
         write_csv(out / "tables" / f"{name}.csv", rows)
     if curves is None:
-        curves = {n: read_training_runs(shipped_training_files(n)) for n in LEARNED if n in config.controllers and n not in config.policies}
+        # The paper's three share a preset and an episode axis; the adaptive controller's curve (by transitions, on its
+        # own course) ships beside its policy (adaptive.metrics.csv).
+        curves = {n: read_training_runs(shipped_training_files(n)) for n in PAPER_LEARNED if n in config.controllers and n not in config.policies}
     made = make_figures(results, curves, out / "figures", tuning_logs(config))
     robust = None
     if config.stress_tests:
@@ -451,7 +453,7 @@ def retrain(retrain_config: RetrainConfig, out: str | Path, *, progress: bool = 
         gains[controller] = str(path)
     overrides = {"episodes": c.episodes} if c.episodes else {}
     policies, curves = {}, {}
-    for controller in LEARNED:
+    for controller in PAPER_LEARNED:
         folder = out / "train" / controller
         config = TrainConfig(controller=controller, sac=preset(c.preset, **overrides), seed=c.seed,
                              velocity_gains=gains["velocity-pid"] if controller == "cascade" else None)

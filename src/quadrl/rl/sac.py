@@ -33,6 +33,10 @@ class SACConfig:
     """Name of the preset these values came from; every result says which."""
     episodes: int = 3000
     """Episodes to train for, counted over all parallel vehicles [paper: 3000]."""
+    env_steps: int = 0
+    """Transitions to train for instead (all vehicles together); 0: ``episodes`` is the budget.
+    The adaptive preset counts transitions: its episodes are of different lengths (40 and
+    100 Hz) and its first ones end in crashes within a second."""
     num_envs: int = 1
     """Vehicles collecting experience in parallel (one vectorized environment)."""
     hidden: tuple[int, ...] = (400, 300)
@@ -55,15 +59,29 @@ class SACConfig:
     """Polyak coefficient of the target critics, applied every gradient step [paper Table 3]."""
     gradient_steps_per_episode: int = 128
     """Gradient steps after each finished episode [paper Table 3]."""
+    gradient_steps_per_step: float = 0.0
+    """Gradient steps per collected transition, on top of the per-episode ones (0: none, the
+    paper's schedule). The adaptive preset updates this way: its episodes end at different
+    lengths (40 and 100 Hz, early crashes), and per-episode updates would give its first
+    crash-short episodes about one update per transition."""
     target_entropy: float = -4.0
     """Entropy target, minus the action dimension [paper 4.1]."""
 
     def __post_init__(self):
-        positive_ints = ("episodes", "num_envs", "buffer_size", "batch_size", "gradient_steps_per_episode")
+        positive_ints = ("episodes", "num_envs", "buffer_size", "batch_size")
         for name in positive_ints:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"SAC config: {name} = {value!r} must be an integer >= 1")
+        if isinstance(self.env_steps, bool) or not isinstance(self.env_steps, (int, np.integer)) or self.env_steps < 0:
+            raise ValueError(f"SAC config: env_steps = {self.env_steps!r} must be an integer >= 0 (0: the budget is episodes)")
+        per_episode, per_step = self.gradient_steps_per_episode, self.gradient_steps_per_step
+        if not isinstance(per_episode, (int, np.integer)) or isinstance(per_episode, bool) or per_episode < 0:
+            raise ValueError(f"SAC config: gradient_steps_per_episode = {per_episode!r} must be an integer >= 0")
+        if isinstance(per_step, bool) or not isinstance(per_step, (int, float)) or not (math.isfinite(per_step) and 0.0 <= per_step <= 16.0):
+            raise ValueError(f"SAC config: gradient_steps_per_step = {per_step!r} must be a number in [0, 16]")
+        if per_episode == 0 and per_step == 0:
+            raise ValueError("SAC config: gradient_steps_per_episode and gradient_steps_per_step are both 0: the learner would never learn")
         if not isinstance(self.initial_random_steps, (int, np.integer)) or self.initial_random_steps < 0:
             raise ValueError(f"SAC config: initial_random_steps = {self.initial_random_steps!r} must be an integer >= 0")
         for name in ("actor_lr", "critic_lr", "alpha_lr"):
@@ -95,6 +113,13 @@ PRESETS: dict[str, SACConfig] = {
 # episode 503 (benchmarks/time_to_quality.py, checkpoints every 50 episodes); 600 leaves a margin
 # for the checkpoint-to-checkpoint swings of payload success (75% at 453, 99% at 503).
 PRESETS["quick"] = replace(PRESETS["fast"], preset="quick", episodes=600)
+# [chosen] the adaptive controller's (quadrl.rl.adaptive): the fast preset's learner on 32 vehicles,
+# half of them agile, for 1.5e6 transitions (94 000 gradient steps); one gradient step per 16
+# transitions (the fast preset's 64 per 1200-step episode is one per 19) instead of per episode: per
+# episode, its first, crash-short episodes got one update per transition and it had not learned to
+# stay up after 600 episodes (25 000 updates). A 6e5 buffer keeps its checkpoints under 1 GB.
+PRESETS["adaptive"] = replace(PRESETS["fast"], preset="adaptive", env_steps=1_500_000, num_envs=32, buffer_size=600_000,
+                              gradient_steps_per_episode=0, gradient_steps_per_step=1 / 16)
 
 
 def preset(name: str, **overrides) -> SACConfig:
@@ -176,6 +201,10 @@ class ReplayBuffer:
     capacity: int
     obs_dim: int
     act_dim: int
+    privileged_dim: int = 0
+    """Columns of what only the critics see (the adaptive controller's privileged truth); 0: none."""
+    discounted: bool = False
+    """Whether each transition carries its own ``discount`` (transitions of several control rates)."""
     size: int = 0
     cursor: int = 0
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
@@ -189,6 +218,11 @@ class ReplayBuffer:
                 "next_obs": np.zeros((self.capacity, self.obs_dim), np.float32),
                 "terminated": np.zeros(self.capacity, np.float32),
             }
+            if self.discounted:
+                self.arrays["discount"] = np.zeros(self.capacity, np.float32)
+            if self.privileged_dim:
+                self.arrays["privileged"] = np.zeros((self.capacity, self.privileged_dim), np.float32)
+                self.arrays["next_privileged"] = np.zeros((self.capacity, self.privileged_dim), np.float32)
 
     def add(self, **batch: np.ndarray) -> None:
         n = len(batch["reward"])
@@ -228,13 +262,17 @@ class SAC:
     """Networks, optimizers and temperature of one learner, and its gradient step."""
 
     def __init__(self, config: SACConfig, obs_dim: int = 12, act_dim: int = 4, seed: int = 0,
-                 device: str | torch.device | None = "cpu"):
+                 device: str | torch.device | None = "cpu", privileged_dim: int = 0):
+        """``privileged_dim``: columns the critics read beside the actor's input (asymmetric
+        actor-critic: the truth a simulator knows and a flight controller does not); the batches
+        then carry ``privileged`` and ``next_privileged``."""
         self.config = config
+        self.privileged_dim = int(privileged_dim)
         self.device = resolve_device(device)
         torch.manual_seed(seed)
         self.actor = Actor(obs_dim, act_dim, config.hidden).to(self.device)
-        self.critics = TwinCritic(obs_dim, act_dim, config.hidden).to(self.device)
-        self.targets = TwinCritic(obs_dim, act_dim, config.hidden).to(self.device)
+        self.critics = TwinCritic(obs_dim + self.privileged_dim, act_dim, config.hidden).to(self.device)
+        self.targets = TwinCritic(obs_dim + self.privileged_dim, act_dim, config.hidden).to(self.device)
         self.targets.load_state_dict(self.critics.state_dict())
         self.targets.requires_grad_(False)
         self.log_alpha = torch.zeros((), requires_grad=True, device=self.device)
@@ -251,13 +289,18 @@ class SAC:
         c = self.config
         batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         obs, act, rew, nxt, term = batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["terminated"]
+        # What the critics read: the actor's input, and the privileged truth where there is one.
+        seen, next_seen = (torch.cat([obs, batch["privileged"]], -1), torch.cat([nxt, batch["next_privileged"]], -1)) \
+            if self.privileged_dim else (obs, nxt)
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
             next_act, next_logp = self.actor.sample(nxt)
-            next_q = self.targets(nxt, next_act).min(dim=0).values  # the smaller target critic
+            next_q = self.targets(next_seen, next_act).min(dim=0).values  # the smaller target critic
             # Truncated episodes bootstrap: only a true termination stops the return.
-            target = rew + c.gamma * (1.0 - term) * (next_q - alpha * next_logp)
-        q = self.critics(obs, act)
+            # A transition of its own control rate brings its own discount (the same per second).
+            gamma = batch["discount"] if "discount" in batch else c.gamma
+            target = rew + gamma * (1.0 - term) * (next_q - alpha * next_logp)
+        q = self.critics(seen, act)
         # Each critic's mean squared error, summed: F.mse_loss(q1, y) + F.mse_loss(q2, y).
         critic_loss = (q - target).square().mean(dim=1).sum()
         self.critic_opt.zero_grad(set_to_none=True)
@@ -266,7 +309,7 @@ class SAC:
 
         new_act, logp = self.actor.sample(obs)
         # The actor's gradient flows through the (just updated) critics to the actions only.
-        q_new = self.critics(obs, new_act, frozen=True).min(dim=0).values
+        q_new = self.critics(seen, new_act, frozen=True).min(dim=0).values
         actor_loss = (alpha * logp - q_new).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()

@@ -215,7 +215,12 @@ def restore(template: Any, tree: Any) -> Any:
             if not node(value, _TUPLE) or len(value[_TUPLE]) != len(current):
                 fail(where, f"expected a tuple of {len(current)}")
             items = [walk(c, v, f"{where}[{k}]") for k, (c, v) in enumerate(zip(current, value[_TUPLE]))]
-            return register(value, type(current)(*items) if hasattr(current, "_fields") else type(current)(items))
+            rebuilt = type(current)(*items) if hasattr(current, "_fields") else type(current)(items)
+            try:  # an unchanged tuple stays the template's own object, so other references to it still match
+                same = bool(rebuilt == current)
+            except (ValueError, TypeError):  # arrays inside: no single truth value
+                same = False
+            return register(value, current if same else rebuilt)
         if isinstance(current, dict):
             if node(value, _DICT):
                 register(value, current)

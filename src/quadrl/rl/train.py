@@ -31,9 +31,10 @@ from quadrl.envs.wrappers import VelocityCommandVectorEnv
 from quadrl.io import ViewReader, atomic_write_checked, read_checked, write_csv
 from quadrl.policy.file import save_policy
 from quadrl.rl import state_tree
+from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts
 from quadrl.rl.sac import SAC, ReplayBuffer, SACConfig
 
-CONTROLLERS = ("fully-learned", "fixed", "cascade")
+CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
 TEST_VEHICLES = 16
 """Deterministic test flights per test point [chosen]: waypoint experiment (40 Hz, 12.5 s)."""
 CHECKPOINT = "checkpoint.ckpt"
@@ -56,10 +57,18 @@ class TrainConfig:
     velocity_gains: str | None = None
     """``cascade`` only: the velocity PID's gains file; None: the shipped ``tuned-velocity``.
     The policy file keeps the gains it was trained with."""
+    adaptive: AdaptiveConfig | None = None
+    """``adaptive`` only: its history window and training distribution (None: the defaults)."""
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
             raise ValueError(f"controller = {self.controller!r} must be one of {CONTROLLERS}")
+        if self.controller == "adaptive" and self.adaptive is None:
+            object.__setattr__(self, "adaptive", AdaptiveConfig())
+        if self.adaptive is not None and self.controller != "adaptive":
+            raise ValueError(f"the adaptive settings (--history) are for controller = 'adaptive', not {self.controller!r}")
+        if self.adaptive is not None and self.sac.num_envs < 2:
+            raise ValueError(f"num_envs = {self.sac.num_envs}: the adaptive controller trains on two vehicle families, so it needs >= 2")
         for name in ("test_every", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 1")
@@ -98,9 +107,13 @@ class TrainState:
     restarting: np.ndarray
     episode_return: np.ndarray
     rng: np.random.Generator
+    privileged: np.ndarray | None = None
+    """The adaptive controller's privileged rows of ``obs`` (what its critics see); None otherwise."""
     episodes: int = 0
     env_steps: int = 0
     gradient_steps: int = 0
+    update_credit: float = 0.0
+    """Gradient steps earned by transitions (``gradient_steps_per_step``) and not taken yet."""
     wall_time_s: float = 0.0
     metrics: list[dict] = field(default_factory=list)
     recent_returns: list[float] = field(default_factory=list)
@@ -124,24 +137,30 @@ def set_threads(threads: int | None = None) -> int:
 
 def new_state(config: TrainConfig, device: str | torch.device | None = "cpu") -> TrainState:
     c = config.sac
-    env = make_env(config.controller, c.num_envs, velocity_gains=config.velocity_gains)
+    if config.adaptive is not None:
+        env = AdaptiveTrainingEnv(c.num_envs, config.adaptive)
+        env.set_progress(0.0)  # the first episodes start the curriculum
+        width, privileged = config.adaptive.input_width, PRIVILEGED_WIDTH
+    else:
+        env = make_env(config.controller, c.num_envs, velocity_gains=config.velocity_gains)
+        width, privileged = 12, 0
     obs, _ = env.reset(seed=config.seed)
     return TrainState(
-        agent=SAC(c, seed=config.seed, device=device),
-        buffer=ReplayBuffer(c.buffer_size, 12, 4),
+        agent=SAC(c, obs_dim=width, seed=config.seed, device=device, privileged_dim=privileged),
+        buffer=ReplayBuffer(c.buffer_size, width, 4, privileged, discounted=config.adaptive is not None),
         env=env,
         obs=obs,
+        privileged=env.privileged.copy() if privileged else None,
         restarting=np.zeros(c.num_envs, dtype=bool),
         episode_return=np.zeros(c.num_envs),
         rng=np.random.default_rng([config.seed, 1]),
     )
 
 
-def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99,
-                 velocity_gains: str | None = None) -> dict[str, float]:
-    """Deterministic flights of the waypoint experiment: success rate, mean return, mean
-    discounted return (what SAC maximizes) and mean final position error (m) of the survivors."""
-    env = make_env(controller, n, mode="experiment", velocity_gains=velocity_gains)
+def _test_flights(env, act, n: int, seed: int, gamma: float) -> dict[str, np.ndarray]:
+    """Fly ``n`` deterministic test vehicles of ``env`` once each (``act(obs) -> actions``, called
+    every step with every vehicle's observation); per vehicle: success, return, discounted return
+    and the final position error (NaN for a failure)."""
     obs, _ = env.reset(seed=seed)
     done = np.zeros(n, bool)
     ret = np.zeros(n)
@@ -150,7 +169,7 @@ def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES,
     success = np.zeros(n, bool)
     final_error = np.full(n, np.nan)
     while not done.all():
-        obs, reward, term, trunc, info = env.step(agent.act(obs, deterministic=True))
+        obs, reward, term, trunc, info = env.step(act(obs))
         ret += np.where(done, 0.0, reward)
         discounted += np.where(done, 0.0, discount * reward)
         discount *= gamma
@@ -158,9 +177,47 @@ def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES,
         success[ended] = info["is_success"][ended]
         final_error[ended] = np.linalg.norm(obs[ended, E_POS], axis=1)
         done |= ended
-    ok = final_error[success]
-    return {"test_success": float(success.mean()), "test_return": float(ret.mean()),
-            "test_discounted_return": float(discounted.mean()), "test_error": float(ok.mean()) if ok.size else float("nan")}
+    return {"success": success, "return": ret, "discounted": discounted, "error": np.where(success, final_error, np.nan)}
+
+
+def _scores(flights: dict[str, np.ndarray], prefix: str = "test") -> dict[str, float]:
+    ok = flights["error"][flights["success"]]
+    return {f"{prefix}_success": float(flights["success"].mean()), f"{prefix}_return": float(flights["return"].mean()),
+            f"{prefix}_discounted_return": float(flights["discounted"].mean()),
+            f"{prefix}_error": float(ok.mean()) if ok.size else float("nan")}
+
+
+def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99,
+                 velocity_gains: str | None = None) -> dict[str, float]:
+    """Deterministic flights of the waypoint experiment: success rate, mean return, mean
+    discounted return (what SAC maximizes) and mean final position error (m) of the survivors."""
+    env = make_env(controller, n, mode="experiment", velocity_gains=velocity_gains)
+    return _scores(_test_flights(env, lambda obs: agent.act(obs, deterministic=True), n, seed, gamma))
+
+
+def score_adaptive(agent: SAC, history: int, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99) -> dict[str, float]:
+    """The adaptive controller's deterministic test flights, through its history window: the
+    waypoint experiment on the paper's vehicles (40 Hz; ``test_*``) and on the agile ones
+    (100 Hz; ``agile_test_*``)."""
+    from quadrl.envs.gym_envs import make_vector_env
+    from quadrl.policy.history import HistoryWindow
+
+    out = {}
+    for prefix, vehicles in (("test", None), ("agile_test", "agile-waypoint")):
+        env = make_vector_env("waypoint", n, mode="experiment", vehicles=vehicles, autoreset=False)
+        window = HistoryWindow(n, history, env.core.dt)
+        fresh = [True]
+
+        def act(obs):
+            if fresh[0]:  # the first step: the window holds the first observation
+                window.reset(np.arange(n), obs)
+                fresh[0] = False
+            action = agent.act(window.inputs(obs), deterministic=True)
+            window.push(obs, action)
+            return action
+
+        out.update(_scores(_test_flights(env, act, n, seed, gamma), prefix))
+    return out
 
 
 def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progress: bool = True,
@@ -188,33 +245,48 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
         state = new_state(config, device)
     c = config.sac
     started = time.perf_counter() - state.wall_time_s
-    bar = tqdm(total=c.episodes, initial=state.episodes, desc=f"train {config.controller} ({c.preset})", unit="ep", disable=not progress)
+    by_steps = c.env_steps > 0
+    bar = tqdm(total=c.env_steps if by_steps else c.episodes, initial=state.env_steps if by_steps else state.episodes,
+               desc=f"train {config.controller} ({c.preset})", unit="step" if by_steps else "ep", unit_scale=by_steps,
+               disable=not progress)
     next_test = (state.episodes // config.test_every + 1) * config.test_every
     next_ckpt = (state.episodes // config.checkpoint_every + 1) * config.checkpoint_every
     try:
-        while state.episodes < c.episodes:
+        while not finished_training(state, c):
             if stop_after_episodes is not None and state.episodes >= stop_after_episodes:
                 break
+            steps_before = state.env_steps
+            if hasattr(state.env, "set_progress"):  # the adaptive course's curriculum
+                state.env.set_progress(state.env_steps / c.env_steps if c.env_steps else state.episodes / c.episodes)
             finished = collect_step(state, c)
-            for _ in range(finished * c.gradient_steps_per_episode):
+            state.update_credit += (state.env_steps - steps_before) * c.gradient_steps_per_step
+            due = int(state.update_credit)
+            state.update_credit -= due
+            for _ in range(finished * c.gradient_steps_per_episode + due):
                 if state.buffer.size >= c.batch_size and state.env_steps >= c.initial_random_steps:
                     state.losses = state.agent.update(state.buffer.sample(c.batch_size, state.rng))
                     state.gradient_steps += 1
+            if by_steps:
+                bar.update(state.env_steps - steps_before)
             if finished:
-                bar.update(finished)
+                if not by_steps:
+                    bar.update(finished)
                 if state.recent_returns:
                     bar.set_postfix(ret=f"{np.mean(state.recent_returns[-20:]):.0f}", alpha=f"{state.agent.alpha:.3f}")
-            if state.episodes >= next_test or state.episodes >= c.episodes:
+            if state.episodes >= next_test or finished_training(state, c):
                 row = {"episode": state.episodes, "env_steps": state.env_steps, "gradient_steps": state.gradient_steps,
                        "train_return": float(np.mean(state.recent_returns[-20:])) if state.recent_returns else float("nan"),
                        "alpha": state.agent.alpha, "critic_loss": state.losses.get("critic_loss", float("nan")),
                        "elapsed_s": time.perf_counter() - started}
-                row.update(score_policy(state.agent, config.controller, seed=10_000 + config.seed, velocity_gains=config.velocity_gains))
+                if config.adaptive is not None:
+                    row.update(score_adaptive(state.agent, config.adaptive.history, seed=10_000 + config.seed))
+                else:
+                    row.update(score_policy(state.agent, config.controller, seed=10_000 + config.seed, velocity_gains=config.velocity_gains))
                 state.metrics.append(row)
                 log_tensorboard(out, row)
                 bar.set_postfix(ret=f"{row['train_return']:.0f}", test_err=f"{row['test_error']:.3f}", ok=f"{row['test_success']:.0%}")
                 next_test += config.test_every
-            if state.episodes >= next_ckpt or state.episodes >= c.episodes:
+            if state.episodes >= next_ckpt or finished_training(state, c):
                 state.wall_time_s = time.perf_counter() - started
                 save_checkpoint(ckpt, state, config)
                 write_csv(out / "metrics.csv", state.metrics)
@@ -224,11 +296,17 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
     state.wall_time_s = time.perf_counter() - started
     save_checkpoint(ckpt, state, config)
     write_csv(out / "metrics.csv", state.metrics)
-    if state.episodes >= c.episodes:
+    if finished_training(state, c):
         save_policy(out / POLICY, state.agent.actor, {
             "hidden": list(c.hidden), "controller": config.controller, "preset": c.preset, "seed": config.seed,
-            "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(state.env)})
+            "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(state.env),
+            **({"history": config.adaptive.history, "adaptive": config.adaptive.to_dict()} if config.adaptive is not None else {})})
     return state
+
+
+def finished_training(state: TrainState, c: SACConfig) -> bool:
+    """Whether the run has its budget: ``c.env_steps`` transitions where set, else ``c.episodes`` episodes."""
+    return state.env_steps >= c.env_steps if c.env_steps > 0 else state.episodes >= c.episodes
 
 
 _WRITERS: dict = {}
@@ -260,8 +338,14 @@ def collect_step(state: TrainState, c: SACConfig) -> int:
     # NEXT_STEP autoreset: a vehicle that ended last step was reset by this one; its
     # (final obs -> first obs) pair is not a transition.
     valid = ~state.restarting
+    extra = {}
+    if state.privileged is not None:
+        next_privileged = state.env.privileged.copy()
+        extra = {"privileged": state.privileged[valid], "next_privileged": next_privileged[valid],
+                 "discount": discounts(c.gamma, state.env.periods)[valid]}
+        state.privileged = next_privileged
     state.buffer.add(obs=state.obs[valid], action=action[valid], reward=reward[valid],
-                     next_obs=next_obs[valid], terminated=terminated[valid].astype(np.float32))
+                     next_obs=next_obs[valid], terminated=terminated[valid].astype(np.float32), **extra)
     state.episode_return += np.where(valid, reward, 0.0)
     ended = (terminated | truncated) & valid
     state.recent_returns.extend(state.episode_return[ended].tolist())
@@ -273,7 +357,7 @@ def collect_step(state: TrainState, c: SACConfig) -> int:
     return int(ended.sum())
 
 
-_REST = ("obs", "restarting", "episode_return", "rng", "episodes", "env_steps", "gradient_steps", "wall_time_s",
+_REST = ("obs", "privileged", "restarting", "episode_return", "rng", "episodes", "env_steps", "gradient_steps", "update_credit", "wall_time_s",
          "metrics", "recent_returns", "losses")
 """The fields of :class:`TrainState` besides the learner, the buffer and the environment."""
 
@@ -304,7 +388,8 @@ def config_from_dict(saved: dict) -> TrainConfig:
     sac = dict(saved["sac"])
     sac["hidden"] = tuple(sac["hidden"])
     known = {f.name for f in fields(TrainConfig)}
-    return TrainConfig(**{**{k: v for k, v in saved.items() if k in known}, "sac": SACConfig(**sac)})
+    adaptive = AdaptiveConfig.from_dict(saved["adaptive"]) if saved.get("adaptive") is not None else None
+    return TrainConfig(**{**{k: v for k, v in saved.items() if k in known}, "sac": SACConfig(**sac), "adaptive": adaptive})
 
 
 def load_checkpoint(path: Path, device: str | torch.device | None = "cpu") -> tuple[TrainState, TrainConfig]:

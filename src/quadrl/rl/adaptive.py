@@ -1,0 +1,319 @@
+"""The adaptive controller's training distribution and environment (issue 13).
+
+One learner collects from two vehicle families at once: the paper's ``training`` set at 40 Hz
+and the ``agile`` set at 100 Hz (the rates their experiments fly at), half the vehicles each,
+on the :class:`~quadrl.envs.training_course.TrainingCourseTask` (three legs, the mass changing in
+flight). Each episode draws every disturbance effect of SPEC 10 anew (:class:`Ranges`); the
+actor sees its :class:`~quadrl.policy.history.HistoryWindow` rows, the critics see those and
+the privileged truth beside them (:func:`privileged_features`: the vehicle's parameters and the
+effects' severities), which exists in training only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+from quadrl.envs.core import CoreConfig, Failure
+from quadrl.envs.gym_envs import QuadrotorVectorEnv
+from quadrl.envs.training_course import TrainingCourseTask
+from quadrl.policy.history import check_history, input_width
+from quadrl.sim.vehicle import GRAVITY, MAX_RPM
+
+PRIVILEGED_WIDTH = 18
+"""Columns of :func:`privileged_features`."""
+CRASH_CODES = (Failure.OUT_OF_BOUNDS, Failure.TILT, Failure.NON_FINITE)
+DISCOUNT_PERIOD_S = 0.05
+"""Reward and discount are set per 50 ms [chosen], as the paper's training has them at its 20 Hz:
+SAC's 0.99 per 50 ms (0.995 per step at 40 Hz, 0.998 at 100 Hz) and the step penalty scaled by
+``dt / 50 ms``, so every family pays the same per second and looks 5 s ahead. With 0.99 per step
+at 100 Hz (a 1 s horizon), or per 25 ms, the trial runs learned to crash: -80 once beat flying on."""
+
+
+def discounts(gamma: float, periods: np.ndarray) -> np.ndarray:
+    """The per-transition discount of transitions of control periods ``periods`` (s)."""
+    return (gamma ** (np.asarray(periods) / DISCOUNT_PERIOD_S)).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Range:
+    """An effect's severity per episode: with probability ``p`` uniform in ``[lo, hi]`` (log-uniform
+    with ``log``), else the effect's neutral value."""
+
+    lo: float
+    hi: float
+    p: float = 1.0
+    log: bool = False
+
+    def draw(self, rng: np.random.Generator, n: int, neutral: float, difficulty: float = 1.0) -> np.ndarray:
+        """``n`` severities; ``difficulty`` in [0, 1] scales the probability of the effect (the curriculum)."""
+        u = rng.random((n, 2))
+        if self.log:
+            value = np.exp(math.log(self.lo) + u[:, 0] * (math.log(self.hi) - math.log(self.lo)))
+        else:
+            value = self.lo + u[:, 0] * (self.hi - self.lo)
+        return np.where(u[:, 1] < self.p * difficulty, value, neutral)
+
+
+RANGE_LIMITS = {
+    # name: (smallest lo, largest hi, unit)
+    "noise": (0.0, 0.5, "std of every observation component"),
+    "motor_delay": (0.0, 0.99, "filter memory beta at 40 Hz"),
+    "latency_s": (0.0, 0.25, "s"),
+    "wind": (0.0, 0.5, "steady horizontal force, in weights"),
+    "gust": (0.0, 0.5, "OU gust std, in weights"),
+    "motor_fault": (0.05, 1.0, "efficiency of one motor"),
+    "rpm_max": (0.3, 1.0, "motor cap as a share of 10646 RPM"),
+    "inertia_scale_paper": (0.01, 10.0, "factor on the paper vehicles' inertia"),
+    "inertia_scale_agile": (0.01, 10.0, "factor on the agile vehicles' inertia"),
+}
+"""The ranges :class:`AdaptiveConfig` accepts, and their units."""
+
+
+def _default_ranges() -> dict[str, Range]:
+    # [chosen] wide enough to hold the stress suite's middle levels (README's ladders), with each
+    # effect off often enough that the paper's own conditions stay common.
+    return {
+        "noise": Range(0.0, 0.15),
+        "motor_delay": Range(0.0, 0.85),
+        "latency_s": Range(0.0, 0.075, p=0.5),
+        "wind": Range(0.0, 0.2, p=0.5),
+        "gust": Range(0.0, 0.15, p=0.5),
+        "motor_fault": Range(0.4, 1.0, p=0.3),
+        "rpm_max": Range(0.55, 1.0, p=0.3),
+        "inertia_scale_paper": Range(0.05, 1.5, p=0.5, log=True),
+        "inertia_scale_agile": Range(0.5, 2.0, p=0.5, log=True),
+    }
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """What the adaptive controller sees and what it trains on [chosen; recorded in its policy file]."""
+
+    history: int = 8
+    """Past steps in the actor's window (0: the ablation without a history)."""
+    paper_hz: float = 40.0
+    """Control rate of the paper's vehicles (the rate of their experiments)."""
+    agile_hz: float = 100.0
+    """Control rate of the agile vehicles (SPEC 10: agile experiments run at 100 Hz)."""
+    agile_share: float = 0.5
+    """Share of the parallel vehicles drawn from the ``agile`` set."""
+    leg_s: float = 5.0
+    """Length of each of the training course's three legs (s)."""
+    max_load: float = 1.5
+    """Largest mid-flight load, as a share of the empty mass (the stress ladder's 2.5 is beyond hover for most)."""
+    min_thrust_to_weight: float = 1.3
+    """A drawn motor cap is raised until the loaded vehicle has this thrust-to-weight ratio (a
+    vehicle that cannot hover teaches nothing)."""
+    curriculum: float = 0.5
+    """Share of the training budget over which the effects come in [chosen]: each effect's
+    probability grows linearly from 0 (the clean course, loads and target jumps only) to its
+    ``p`` at this share of the budget, then stays. Without it the first policies met every effect at
+    once and never learned to fly."""
+    survival_bonus: float = 0.5
+    """Reward per 50 ms of flight beside the paper's step penalty [chosen]: with the disturbances
+    drawn here the first policies fly badly, and without a bonus crashing early (-80 once) was
+    worth more to them than flying on (both trial runs without it collapsed to crashes)."""
+    ranges: dict = field(default_factory=_default_ranges)
+    """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
+
+    def __post_init__(self):
+        check_history(self.history)
+        for name, lo, hi in (("paper_hz", 1.0, 1000.0), ("agile_hz", 1.0, 1000.0), ("agile_share", 0.0, 1.0),
+                             ("leg_s", 0.5, 120.0), ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0),
+                             ("survival_bonus", 0.0, 10.0), ("curriculum", 0.0, 1.0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
+        ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in self.ranges.items()}
+        unknown = sorted(set(ranges) - set(RANGE_LIMITS))
+        if unknown:
+            raise ValueError(f"adaptive config: unknown range(s) {unknown}; allowed: {', '.join(RANGE_LIMITS)}")
+        for name, r in ranges.items():
+            lo_limit, hi_limit, unit = RANGE_LIMITS[name]
+            if not isinstance(r, Range):
+                raise ValueError(f"adaptive config: ranges[{name!r}] = {r!r} must be a Range(lo, hi, p, log)")
+            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (r.lo, r.hi, r.p)):
+                raise ValueError(f"adaptive config: ranges[{name!r}] = {r!r} must hold finite numbers")
+            if not lo_limit <= r.lo <= r.hi <= hi_limit:
+                raise ValueError(f"adaptive config: ranges[{name!r}] = [{r.lo:g}, {r.hi:g}] must lie in [{lo_limit:g}, {hi_limit:g}] "
+                                 f"({unit}) with lo <= hi")
+            if not 0.0 <= r.p <= 1.0:
+                raise ValueError(f"adaptive config: ranges[{name!r}].p = {r.p!r} must be a probability in [0, 1]")
+            if r.log and r.lo <= 0.0:
+                raise ValueError(f"adaptive config: ranges[{name!r}] is log-uniform, so lo = {r.lo!r} must be > 0")
+        object.__setattr__(self, "ranges", {**_default_ranges(), **ranges} if set(ranges) != set(RANGE_LIMITS) else ranges)
+
+    @property
+    def input_width(self) -> int:
+        return input_width(self.history)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["ranges"] = {k: asdict(v) for k, v in self.ranges.items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "AdaptiveConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"adaptive config: unknown field(s) {unknown}; allowed: {', '.join(sorted(known))}")
+        return cls(**{**d, "ranges": {k: Range(**v) if isinstance(v, dict) else v for k, v in d.get("ranges", {}).items()}})
+
+
+NEUTRAL_EFFECTS = {"inertia_scale": 1.0, "latency": 0, "motor_delay": 0.0, "rpm_max": MAX_RPM, "motor_fault": 1.0,
+                   "wind": {"strength": 0.0, "gust": 0.0}, "noise": 0.0}
+"""Every effect the training course randomizes, at its neutral setting (the core's starting point)."""
+
+
+def privileged_features(core) -> np.ndarray:
+    """``(N, 18)`` the truth the critics see in training: log mass, log inertia (3), log
+    thrust-to-weight at the motor cap, log torque-to-inertia, noise, motor delay, latency (s),
+    the external force now (3, in weights), the four motor efficiencies, the hover speed's
+    share of the cap, and the control period (in 25 ms)."""
+    v = core.vehicles
+    e = core.effects
+    cap = e["rpm_max"].values["rpm"]
+    weight = v.m * GRAVITY
+    lift = (core.sim.efficiency.sum(axis=1)) * v.thrust_coeff * cap**2
+    torque_to_inertia = v.L * v.thrust_coeff * cap**2 / v.inertia[:, 0]
+    out = np.empty((core.n, PRIVILEGED_WIDTH), np.float32)
+    out[:, 0] = np.log(v.m)
+    out[:, 1:4] = np.log(v.inertia) / 5.0
+    out[:, 4] = np.log(lift / weight)
+    out[:, 5] = np.log(torque_to_inertia) / 5.0
+    out[:, 6] = e["noise"].values["sigma"] * 10.0
+    out[:, 7] = e["motor_delay"].values["beta"]
+    out[:, 8] = e["latency"].values["steps"] * core.dt * 10.0
+    out[:, 9:12] = core.sim.force / weight[:, None] * 10.0
+    out[:, 12:16] = core.sim.efficiency
+    out[:, 16] = v.hover_rpm / cap
+    out[:, 17] = core.dt / 0.025
+    return out
+
+
+class RandomizedVectorEnv(QuadrotorVectorEnv):
+    """One vehicle family on the training course, every effect drawn per episode."""
+
+    def __init__(self, num_envs: int, vehicles: str, control_hz: float, config: AdaptiveConfig, inertia_range: str):
+        steps_per_leg = max(1, int(round(config.leg_s * control_hz)))
+        task = TrainingCourseTask(steps_per_leg, max_load=config.max_load)
+        super().__init__(task, CoreConfig(control_hz, vehicles, dict(NEUTRAL_EFFECTS)), num_envs)
+        self.adaptive = config
+        self.inertia_range = inertia_range
+        self.randomizer = np.random.default_rng(0)
+        self.difficulty = 1.0
+        """The curriculum's place, in [0, 1]: how much of each effect's probability is drawn."""
+
+    def seed_randomizer(self, seed: int) -> None:
+        self.randomizer = np.random.default_rng([int(seed), 0x72616E64])
+
+    def _reset_vehicles(self, index: np.ndarray) -> None:
+        r, rng, n, hz, d = self.adaptive.ranges, self.randomizer, len(index), self.core.config.control_hz, self.difficulty
+        latency_steps = np.round(r["latency_s"].draw(rng, n, 0.0, d) * hz).astype(np.int64)
+        fault = r["motor_fault"].draw(rng, n, 1.0, d)
+        onset = rng.random(n) * self.task_duration_s
+        options = {"disturbances": {
+            "inertia_scale": r[self.inertia_range].draw(rng, n, 1.0, d),
+            "latency": latency_steps.tolist(),
+            "motor_delay": r["motor_delay"].draw(rng, n, 0.0, d),
+            "motor_fault": {"efficiency": fault, "onset": np.where(rng.random(n) < 0.5, onset, 0.0)},
+            "wind": {"strength": r["wind"].draw(rng, n, 0.0, d), "gust": r["gust"].draw(rng, n, 0.0, d)},
+            "noise": r["noise"].draw(rng, n, 0.0, d),
+        }}
+        cap_share = r["rpm_max"].draw(rng, n, 1.0, d)
+        self.core.reset(index, options)
+        # The load and the motor cap last: the loaded vehicle, with its faulty motor, must still be
+        # able to climb (thrust-to-weight >= min_thrust_to_weight); a load beyond that is lightened,
+        # then a cap too low for it is raised.
+        v, task, ratio = self.core.vehicles, self.core.task, self.adaptive.min_thrust_to_weight
+        lift_per_rpm2 = (3.0 + np.minimum(fault, 1.0)) * v.thrust_coeff[index]
+        empty_weight = task.empty_mass[index] * GRAVITY
+        task.load_factor[index] = np.clip(lift_per_rpm2 * MAX_RPM**2 / (ratio * empty_weight), 1.0, task.load_factor[index])
+        needed = np.sqrt(ratio * task.load_factor[index] * empty_weight / lift_per_rpm2)
+        cap = np.clip(np.maximum(cap_share * MAX_RPM, needed), None, MAX_RPM)
+        self.core.effects["rpm_max"].set(index, {"rpm": cap})
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = super().step(actions)
+        # The paper's step reward per 50 ms (DISCOUNT_PERIOD_S) plus the survival bonus; a crash
+        # stays -80. A vehicle reset at this step (reward 0) gets nothing.
+        flying = ~np.isin(self.core.failure, CRASH_CODES) & (self.core.steps > 0)
+        scale = self.core.dt / DISCOUNT_PERIOD_S
+        reward = np.where(flying, (reward + self.adaptive.survival_bonus) * scale, reward)
+        return obs, reward, terminated, truncated, info
+
+    @property
+    def task_duration_s(self) -> float:
+        return self.core.task.max_steps * self.core.dt
+
+
+class AdaptiveTrainingEnv:
+    """The two families side by side as one batch: ``step(actions)`` for all ``N`` vehicles, the
+    paper's first; returns the actors' input rows ``(N, W)``, rewards, terminations and
+    truncations (NEXT_STEP autoreset, as :class:`QuadrotorVectorEnv`), and keeps the critics'
+    :attr:`privileged` rows ``(N, 18)`` of the observations it returned."""
+
+    def __init__(self, num_envs: int, config: AdaptiveConfig):
+        from quadrl.policy.history import HistoryWindow
+
+        if num_envs < 2:
+            raise ValueError(f"num_envs = {num_envs!r}: the adaptive controller trains on two vehicle families, so it needs >= 2")
+        n_agile = int(round(num_envs * config.agile_share))
+        n_agile = min(max(n_agile, 1 if config.agile_share > 0 else 0), num_envs - (1 if config.agile_share < 1 else 0))
+        sizes = (num_envs - n_agile, n_agile)
+        self.config = config
+        self.num_envs = num_envs
+        self.parts = []
+        for (vehicles, hz, inertia), size in zip((("training", config.paper_hz, "inertia_scale_paper"),
+                                                  ("agile", config.agile_hz, "inertia_scale_agile")), sizes):
+            if size:
+                env = RandomizedVectorEnv(size, vehicles, hz, config, inertia)
+                self.parts.append((env, HistoryWindow(size, config.history, env.core.dt)))
+        self.privileged = np.zeros((num_envs, PRIVILEGED_WIDTH), np.float32)
+        self.periods = np.concatenate([np.full(env.num_envs, env.core.dt) for env, _ in self.parts])
+        """``(N,)`` each vehicle's control period (s)."""
+        self._last_obs = [np.zeros((env.num_envs, 12), np.float32) for env, _ in self.parts]
+
+    def set_progress(self, fraction: float) -> None:
+        """Where training is (share of its budget): sets the curriculum of every family."""
+        share = self.config.curriculum
+        difficulty = 1.0 if share == 0 else float(min(1.0, max(0.0, fraction) / share))
+        for env, _ in self.parts:
+            env.difficulty = difficulty
+
+    def reset(self, seed: int | None = None):
+        rows = []
+        for k, (env, window) in enumerate(self.parts):
+            part_seed = None if seed is None else (int(seed) + 100_003 * k)
+            if part_seed is not None:
+                env.seed_randomizer(part_seed)
+            obs, _ = env.reset(seed=part_seed)
+            window.reset(np.arange(env.num_envs), obs)
+            self._last_obs[k] = obs
+            rows.append(window.inputs(obs))
+        self.privileged = np.concatenate([privileged_features(env.core) for env, _ in self.parts])
+        return np.concatenate(rows), {}
+
+    def step(self, actions):
+        actions = np.asarray(actions)
+        rows, rewards, terms, truncs = [], [], [], []
+        start = 0
+        for k, (env, window) in enumerate(self.parts):
+            a = actions[start : start + env.num_envs]
+            start += env.num_envs
+            restarting = np.flatnonzero(env._needs_reset)
+            obs, reward, term, trunc, _ = env.step(a)
+            window.push(self._last_obs[k], a)
+            if restarting.size:
+                window.reset(restarting, obs[restarting])
+            self._last_obs[k] = obs
+            rows.append(window.inputs(obs))
+            rewards.append(reward)
+            terms.append(term)
+            truncs.append(trunc)
+        self.privileged = np.concatenate([privileged_features(env.core) for env, _ in self.parts])
+        return np.concatenate(rows), np.concatenate(rewards), np.concatenate(terms), np.concatenate(truncs), {}

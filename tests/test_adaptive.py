@@ -1,0 +1,366 @@
+"""The adaptive controller (issue 13): its history window, its training course and distribution,
+its learner with privileged critics, and the controller that flies it."""
+
+import numpy as np
+import pytest
+import torch
+
+from quadrl.controllers.base import Targets
+from quadrl.envs.core import CoreConfig
+from quadrl.envs.gym_envs import QuadrotorVectorEnv
+from quadrl.envs.training_course import TrainingCourseTask
+from quadrl.policy.history import HistoryWindow, input_width
+from quadrl.rl.adaptive import (
+    PRIVILEGED_WIDTH,
+    AdaptiveConfig,
+    AdaptiveTrainingEnv,
+    Range,
+    RandomizedVectorEnv,
+    discounts,
+)
+from quadrl.rl.sac import SACConfig
+from quadrl.rl.train import TrainConfig, train
+from quadrl.sim.vehicle import GRAVITY
+
+TINY = SACConfig(preset="test", episodes=6, num_envs=4, hidden=(32, 32), buffer_size=20_000, initial_random_steps=200,
+                 batch_size=64, gradient_steps_per_episode=8, actor_lr=3e-4)
+SHORT = AdaptiveConfig(history=3, leg_s=1.0)
+
+
+# ----------------------------------------------------------------------------- the window
+def test_window_layout_newest_first():
+    w = HistoryWindow(2, 3, 1 / 100)
+    first = np.arange(24, dtype=np.float32).reshape(2, 12)
+    w.reset([0, 1], first)
+    rows = w.inputs(first)
+    assert rows.shape == (2, input_width(3)) == (2, 12 + 3 * 16 + 1)
+    np.testing.assert_array_equal(rows[:, 12:24], first)  # the start: the first observation K times
+    np.testing.assert_array_equal(rows[:, 12 + 36 : 12 + 48], 0.0)  # and the hover action
+    assert rows[0, -1] == pytest.approx(0.4)  # 100 Hz: 10 ms / 25 ms
+    second = first + 100
+    w.push(first, np.full((2, 4), 0.5))
+    w.push(second, np.full((2, 4), -2.0))  # stored clipped, as the motors take it
+    rows = w.inputs(second + 100)
+    np.testing.assert_array_equal(rows[:, 12:24], second)  # o_(t-1)
+    np.testing.assert_array_equal(rows[:, 24:36], first)  # o_(t-2)
+    np.testing.assert_array_equal(rows[:, 48:52], -1.0)  # a_(t-1)
+    np.testing.assert_array_equal(rows[:, 52:56], 0.5)  # a_(t-2)
+    w.reset([1], second[1:])
+    assert (w.inputs(second)[1, 48:60] == 0.0).all() and (w.inputs(second)[0, 48:52] == -1.0).all()
+
+
+@pytest.mark.parametrize("bad", [-1, 65, 2.5, True, "8", None])
+def test_bad_history_lengths_get_one_line(bad):
+    with pytest.raises(ValueError, match=r"history = .* must be a whole number of control steps in \[0, 64\]"):
+        AdaptiveConfig(history=bad)
+
+
+@pytest.mark.parametrize("ranges, message", [
+    ({"noise": Range(0.2, 0.1)}, r"ranges\['noise'\] = \[0.2, 0.1\] must lie in \[0, 0.5\].*lo <= hi"),
+    ({"motor_delay": Range(0.0, 1.0)}, r"ranges\['motor_delay'\] = \[0, 1\] must lie in \[0, 0.99\]"),
+    ({"wind": Range(0.0, 0.1, p=1.5)}, r"ranges\['wind'\].p = 1.5 must be a probability in \[0, 1\]"),
+    ({"inertia_scale_paper": Range(0.0, 1.0, log=True)}, r"lie in \[0.01, 10\]"),
+    ({"gravity": Range(0.0, 1.0)}, r"unknown range\(s\) \['gravity'\]; allowed: noise, "),
+    ({"noise": Range(0.0, float("nan"))}, r"ranges\['noise'\] = .* must hold finite numbers"),
+    ({"noise": (0.0, 0.1)}, r"ranges\['noise'\] = \(0.0, 0.1\) must be a Range\(lo, hi, p, log\)"),
+])
+def test_bad_ranges_get_one_line(ranges, message):
+    with pytest.raises(ValueError, match=message):
+        AdaptiveConfig(ranges=ranges)
+
+
+@pytest.mark.parametrize("field, value", [("agile_share", 1.5), ("leg_s", 0.0), ("max_load", -0.1), ("paper_hz", 0.0),
+                                          ("min_thrust_to_weight", float("inf"))])
+def test_bad_course_settings_get_one_line(field, value):
+    with pytest.raises(ValueError, match=rf"adaptive config: {field} = .* must be a number in"):
+        AdaptiveConfig(**{field: value})
+
+
+def test_config_round_trips_through_its_dict():
+    config = AdaptiveConfig(history=5, ranges={"noise": Range(0.0, 0.2, p=0.5)})
+    assert AdaptiveConfig.from_dict(config.to_dict()) == config
+    assert config.ranges["wind"] == AdaptiveConfig().ranges["wind"]  # the rest keep their defaults
+
+
+def test_bad_encoder_sizes_get_one_line():
+    with pytest.raises(ValueError, match=r"hidden = \(\) must be a non-empty list of positive sizes"):
+        SACConfig(hidden=())
+    with pytest.raises(ValueError, match=r"hidden = \(256, 0\)"):
+        SACConfig(hidden=(256, 0))
+
+
+# ----------------------------------------------------------------------------- the course
+def _course(n=64, max_load=1.0):
+    task = TrainingCourseTask(10, max_load=max_load, pickup_probability=1.0, drop_probability=1.0)
+    env = QuadrotorVectorEnv(task, CoreConfig(40.0, "training"), n)
+    env.reset(seed=3)
+    return env, task
+
+
+def test_course_moves_the_target_and_loads_then_drops_in_flight():
+    env, task = _course()
+    core = env.core
+    empty = core.vehicles.m.copy()
+    hover = np.zeros((core.n, 4))
+    for step in range(1, 31):
+        env.step(hover)
+        if step < 10:
+            assert np.all(core.target_position == 0.0)
+        if step == 10:
+            flying = core.steps == 10
+            np.testing.assert_allclose(core.target_position[flying], task.targets[flying, 1])
+            np.testing.assert_allclose(core.vehicles.m[flying], empty[flying] * task.load_factor[flying])
+            assert np.all(np.linalg.norm(task.targets[:, 1], axis=1) <= 1.0 + 1e-12)
+            jumps = np.linalg.norm(np.diff(task.targets, axis=1), axis=2)
+            assert jumps.max() <= 1.0 + 1e-12 and jumps.mean() > 0.4  # at most the waypoint task's start distance
+            assert 1.0 <= task.load_factor.min() and task.load_factor.max() <= 2.0 and task.load_factor.std() > 0.1
+        if step == 20:
+            flying = core.steps == 20
+            np.testing.assert_allclose(core.vehicles.m[flying], empty[flying])  # dropped again
+            np.testing.assert_allclose(core.target_position[flying], task.targets[flying, 2])
+
+
+def test_course_schedule_follows_the_seed():
+    a, ta = _course(8)
+    b, tb = _course(8)
+    np.testing.assert_array_equal(ta.targets, tb.targets)
+    np.testing.assert_array_equal(ta.load_factor, tb.load_factor)
+
+
+def test_randomized_env_draws_conditions_per_episode_within_ranges():
+    config = AdaptiveConfig()
+    env = RandomizedVectorEnv(256, "training", 40.0, config, "inertia_scale_paper")
+    env.seed_randomizer(0)
+    env.reset(seed=0)
+    sev = env.core.severities()
+    assert 0.0 <= sev["noise"].min() and sev["noise"].max() <= 0.15 and sev["noise"].std() > 0.02
+    assert 0.0 <= sev["motor_delay"].min() and sev["motor_delay"].max() <= 0.85
+    latency = sev["latency"]
+    assert set(np.unique(latency)) <= {0, 1, 2, 3} and 0.3 < np.mean(latency == 0) < 0.8
+    k = sev["inertia_scale"]
+    assert 0.3 < np.mean(k == 1.0) < 0.7 and k.min() >= 0.05 and k.max() <= 1.5
+    # Every loaded vehicle can climb at its cap: thrust-to-weight >= the configured minimum, or,
+    # for the few of the paper's set that are weaker than that when empty, all they have.
+    v = env.core.vehicles
+    cap = env.core.effects["rpm_max"].values["rpm"]
+    fault = env.core.effects["motor_fault"].values["efficiency"]
+    weight = env.core.task.loaded_mass(env.core) * GRAVITY
+    ratio = (3.0 + fault) * v.thrust_coeff * cap**2 / weight
+    empty_at_full_speed = (3.0 + fault) * v.thrust_coeff * 10646.0**2 / (v.m * GRAVITY)
+    assert np.all(ratio >= np.minimum(config.min_thrust_to_weight, empty_at_full_speed) * (1 - 1e-9))
+    assert np.mean(cap < 10646.0) > 0.1 and np.mean(env.core.task.load_factor > 1.0) > 0.5
+
+
+def test_training_env_rows_privileged_and_discounts():
+    env = AdaptiveTrainingEnv(6, SHORT)
+    rows, _ = env.reset(seed=2)
+    assert rows.shape == (6, SHORT.input_width) and env.privileged.shape == (6, PRIVILEGED_WIDTH)
+    np.testing.assert_allclose(env.periods, [1 / 40] * 3 + [1 / 100] * 3)
+    np.testing.assert_allclose(discounts(0.99, env.periods), [0.99**0.5] * 3 + [0.99**0.2] * 3, rtol=1e-6)
+    np.testing.assert_allclose(rows[:, -1], [1.0] * 3 + [0.4] * 3, rtol=1e-6)
+    ended = np.zeros(6, bool)
+    for _ in range(200):
+        previous = rows
+        rows, reward, term, trunc, _ = env.step(np.zeros((6, 4)))
+        assert np.isfinite(rows).all() and np.isfinite(env.privileged).all()
+        restarted = ended
+        if restarted.any():  # a new episode: the window holds the first observation again, no action
+            np.testing.assert_array_equal(rows[restarted, 12:24], rows[restarted, :12])
+        else:
+            np.testing.assert_array_equal(rows[:, 12:24], previous[:, :12])  # o_(t-1) is what it acted on
+        ended = term | trunc
+    assert ended is not None
+
+
+# ----------------------------------------------------------------------------- the learner
+def _weights(agent):
+    return [p.detach().clone() for p in agent.actor.parameters()] + [p.detach().clone() for p in agent.critics.parameters()]
+
+
+def test_adaptive_training_resumes_exactly_and_writes_its_policy(tmp_path):
+    config = TrainConfig("adaptive", TINY, seed=1, test_every=3, checkpoint_every=2, adaptive=SHORT)
+    whole = train(config, tmp_path / "a", progress=False)
+    part = train(config, tmp_path / "b", progress=False, stop_after_episodes=3)
+    resumed = train(config, tmp_path / "b", resume=True, progress=False)
+    assert resumed.episodes == whole.episodes and resumed.env_steps == whole.env_steps
+    assert resumed.gradient_steps == whole.gradient_steps > 0 and part.episodes < whole.episodes
+    for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
+        assert torch.equal(a, b)
+    assert whole.agent.critics.weights[0].shape[1] == SHORT.input_width + PRIVILEGED_WIDTH + 4  # privileged critics
+    assert whole.agent.actor.body[0].in_features == SHORT.input_width  # the actor sees no privileged truth
+    assert {"test_success", "agile_test_success"} <= set(whole.metrics[-1])
+
+    from quadrl import controllers
+
+    c = controllers.load("adaptive", policy=tmp_path / "a" / "policy.safetensors", integral=False)
+    assert c.history == 3 and c.metadata["adaptive"]["leg_s"] == 1.0
+    _flies_like_its_window(c)
+
+
+def _flies_like_its_window(c, steps=20):
+    """The controller's actions are the actor's on the window rows built from what it saw (the
+    window of training, :class:`HistoryWindow`, built here by hand)."""
+    rng = np.random.default_rng(0)
+    n = 3
+    c.reset(n, 1 / 40)
+    own = HistoryWindow(n, c.history, 1 / 40)
+    targets = Targets(np.zeros((n, 3)), np.zeros(n), np.zeros(n, bool))
+    for t in range(steps):
+        obs = rng.normal(0.0, 0.2, (n, 12)).astype(np.float32)
+        action = c.act(obs, targets)
+        if t == 0:
+            own.reset(np.arange(n), obs)
+        with torch.no_grad():
+            expected = c.actor.deterministic(torch.from_numpy(own.inputs(obs))).numpy()
+        own.push(obs, expected)
+        np.testing.assert_allclose(action, expected, atol=2e-6)
+
+
+def test_the_adaptive_controller_needs_two_families():
+    with pytest.raises(ValueError, match="num_envs = 1: the adaptive controller trains on two vehicle families"):
+        TrainConfig("adaptive", SACConfig(num_envs=1))
+    with pytest.raises(ValueError, match=r"the adaptive settings \(--history\) are for controller = 'adaptive'"):
+        TrainConfig("fully-learned", adaptive=AdaptiveConfig())
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--controller", "adaptive", "--history", "65"], "--history = 65 must be an integer in [0, 64]"),
+    (["--controller", "fully-learned", "--history", "4"], "--history is for the adaptive controller only"),
+])
+def test_cli_history_is_checked_in_one_line(argv, message, capsys):
+    from quadrl.cli import main
+
+    try:
+        code = main(["train", *argv, "--episodes", "1"])
+    except SystemExit as stop:
+        code = stop.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and message in err[-1] and not any("Traceback" in line for line in err), err
+
+
+def test_a_transition_budget_and_per_transition_updates(tmp_path):
+    from dataclasses import replace
+
+    sac = replace(TINY, env_steps=1500, gradient_steps_per_episode=0, gradient_steps_per_step=0.25)
+    state = train(TrainConfig("adaptive", sac, seed=0, test_every=100, checkpoint_every=100, adaptive=SHORT), tmp_path, progress=False)
+    assert 1500 <= state.env_steps < 1500 + sac.num_envs
+    # Updates start once the random phase has filled the buffer; after that one per four transitions.
+    assert state.gradient_steps == pytest.approx((state.env_steps - sac.initial_random_steps) * 0.25, abs=2 * sac.num_envs)
+    assert (tmp_path / "policy.safetensors").exists()
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"gradient_steps_per_episode": 0, "gradient_steps_per_step": 0.0}, "both 0: the learner would never learn"),
+    ({"gradient_steps_per_step": -1.0}, r"gradient_steps_per_step = -1.0 must be a number in \[0, 16\]"),
+    ({"gradient_steps_per_episode": -2}, r"gradient_steps_per_episode = -2 must be an integer >= 0"),
+    ({"env_steps": -5}, r"env_steps = -5 must be an integer >= 0"),
+])
+def test_bad_update_schedules_get_one_line(fields, message):
+    with pytest.raises(ValueError, match=message):
+        SACConfig(**fields)
+
+
+def test_cli_takes_one_budget(capsys):
+    from quadrl.cli import main
+
+    try:
+        code = main(["train", "--controller", "adaptive", "--episodes", "3", "--env-steps", "100"])
+    except SystemExit as stop:
+        code = stop.code
+    assert code == 2 and "--episodes and --env-steps are two budgets: give one of them" in capsys.readouterr().err
+
+
+def test_rewards_are_per_50_ms_at_every_rate_and_a_crash_stays_minus_80():
+    config = AdaptiveConfig(ranges={k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()})
+    env = RandomizedVectorEnv(8, "agile", 100.0, config, "inertia_scale_agile")
+    env.reset(seed=0)
+    core = env.core
+    action = np.zeros((8, 4))
+    action[:4, :2] = 1.0  # half of them flip over
+    crashed = False
+    for _ in range(300):
+        resetting = env._needs_reset.copy()  # these start anew this step: reward 0
+        _, reward, term, _, _ = env.step(action)
+        m = core.measurement
+        expected = (config.survival_bonus - (1.0 * m.error_norm + 0.1 * m.tilt_norm + 0.5 * m.yaw_error_abs)) * 0.2  # 10 ms / 50 ms
+        flying = ~resetting & (core.failure == 0)
+        np.testing.assert_allclose(reward[flying], expected[flying], rtol=1e-5)
+        failed = ~resetting & (core.failure != 0)
+        assert np.all(reward[failed] == -80.0)
+        crashed |= bool(failed.any())
+    assert crashed
+
+
+def test_the_curriculum_brings_the_effects_in():
+    env = AdaptiveTrainingEnv(64, AdaptiveConfig(curriculum=0.5))
+    env.set_progress(0.0)
+    env.reset(seed=0)
+    clean = env.parts[0][0].core.severities()
+    assert np.all(clean["noise"] == 0.0) and np.all(clean["motor_delay"] == 0.0) and np.all(clean["inertia_scale"] == 1.0)
+    env.set_progress(0.25)
+    assert all(e.difficulty == 0.5 for e, _ in env.parts)
+    env.set_progress(0.9)
+    env.reset(seed=0)
+    assert all(e.difficulty == 1.0 for e, _ in env.parts) and env.parts[0][0].core.severities()["noise"].std() > 0.02
+
+
+# ----------------------------------------------------------------------------- the controller
+@pytest.fixture(scope="module")
+def random_adaptive_policy(tmp_path_factory):
+    """An untrained adaptive actor of window 3 as a policy file (what flies does not matter here)."""
+    from quadrl.policy.actor import Actor
+    from quadrl.policy.file import save_policy
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("adaptive") / "policy.safetensors"
+    save_policy(path, Actor(input_width(3), 4, (32, 32)), {"controller": "adaptive", "hidden": [32, 32], "history": 3})
+    return path
+
+
+def test_every_batch_size_gives_the_same_bits_through_the_window(random_adaptive_policy):
+    from quadrl import controllers
+
+    rng = np.random.default_rng(0)
+    steps = [rng.normal(0.0, 0.3, (200, 12)) for _ in range(5)]
+    targets = Targets(np.zeros((200, 3)), np.zeros(200), np.zeros(200, bool))
+
+    def fly(n):
+        c = controllers.load("adaptive", policy=random_adaptive_policy)
+        c.reset(n, 1 / 100)
+        return [c.act(obs[:n], Targets(*(t[:n] for t in targets))) for obs in steps]
+
+    reference = fly(200)
+    for n in (1, 7, 128):
+        for got, ref in zip(fly(n), reference):
+            np.testing.assert_array_equal(got, ref[:n])
+
+
+def test_no_shipped_adaptive_policy_is_one_line():
+    from quadrl import controllers
+    from quadrl.controllers.learned import shipped_policy_path
+
+    if shipped_policy_path("adaptive").exists():
+        pytest.skip("an adaptive policy ships")
+    with pytest.raises(ValueError, match=r"no 'adaptive' policy is shipped yet: train one with `quadrl train --controller adaptive`"):
+        controllers.load("adaptive")
+
+
+def test_a_policy_file_with_a_window_that_does_not_fit_is_refused(random_adaptive_policy, tmp_path):
+    import json
+    import struct
+
+    from quadrl.policy.file import load_policy
+
+    data = random_adaptive_policy.read_bytes()
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8 : 8 + n])
+    meta = json.loads(header["__metadata__"]["quadrl"])
+    for history, message in ((4, r"maps 61 observations to 4 actions, not 77 to 4"), (99, r"has an adaptive window that is not one")):
+        meta2 = {**meta, "history": history}
+        header["__metadata__"]["quadrl"] = json.dumps(meta2)
+        raw = json.dumps(header).encode()
+        raw += b" " * (-len(raw) % 8)
+        bad = tmp_path / f"h{history}.safetensors"
+        bad.write_bytes(struct.pack("<Q", len(raw)) + raw + data[8 + n :])
+        with pytest.raises(ValueError, match=message):
+            load_policy(bad)
