@@ -235,3 +235,19 @@ def test_quadrl_train_sets_openmp_threads_to_wait_passively(monkeypatch):
     monkeypatch.setenv("OMP_WAIT_POLICY", "ACTIVE")  # the user's own setting wins
     cli.validate_train(args)
     assert os.environ["OMP_WAIT_POLICY"] == "ACTIVE"
+
+
+def test_resume_with_a_larger_budget_trains_on_as_if_it_had_been_the_budget(tmp_path):
+    longer = TrainConfig("fully-learned", TINY, seed=3, test_every=4, checkpoint_every=2)
+    shorter = replace(longer, sac=replace(TINY, episodes=6))
+    whole = train(longer, tmp_path / "a", progress=False)
+    first = train(shorter, tmp_path / "b", progress=False)
+    assert first.episodes < whole.episodes and (tmp_path / "b" / "policy.safetensors").exists()
+    extended = train(longer, tmp_path / "b", resume=True, progress=False)
+    assert extended.episodes == whole.episodes and extended.gradient_steps == whole.gradient_steps
+    for a, b in zip(_weights(whole.agent), _weights(extended.agent)):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="only a larger budget"):  # a smaller one, or another setting, is refused
+        train(replace(longer, sac=replace(TINY, episodes=4)), tmp_path / "b", resume=True, progress=False)
+    with pytest.raises(ValueError, match="only a larger budget"):
+        train(replace(longer, sac=replace(TINY, actor_lr=1e-3)), tmp_path / "b", resume=True, progress=False)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import io
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -239,8 +239,9 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             older = " (checkpoint.pt there is from an older quadrl, which pickled it: it is not read)" if (out / "checkpoint.pt").exists() else ""
             raise ValueError(f"--resume: no checkpoint at {ckpt}{older}; start without --resume")
         state, saved_config = load_checkpoint(ckpt, device=device)
-        if saved_config != config:
-            raise ValueError(f"--resume: {ckpt} was made with a different configuration ({saved_config}); use the same options")
+        if saved_config != config and not extends_budget(saved_config, config):
+            raise ValueError(f"--resume: {ckpt} was made with a different configuration ({saved_config}); use the same options "
+                             "(only a larger budget, --episodes or --env-steps of the same kind, may differ)")
     else:
         state = new_state(config, device)
     c = config.sac
@@ -302,6 +303,16 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(state.env),
             **({"history": config.adaptive.history, "adaptive": config.adaptive.to_dict()} if config.adaptive is not None else {})})
     return state
+
+
+def extends_budget(saved: TrainConfig, config: TrainConfig) -> bool:
+    """Whether ``config`` is ``saved`` with a budget of the same kind that is no smaller: a
+    resumed run (finished or not) then trains on to the new budget. The adaptive curriculum
+    follows the share of the new budget."""
+    s, c = saved.sac, config.sac
+    same_kind = (s.env_steps > 0) == (c.env_steps > 0)
+    larger = c.env_steps >= s.env_steps if c.env_steps > 0 else c.episodes >= s.episodes
+    return same_kind and larger and replace(saved, sac=replace(s, episodes=c.episodes, env_steps=c.env_steps)) == config
 
 
 def finished_training(state: TrainState, c: SACConfig) -> bool:
