@@ -177,6 +177,27 @@ def _weights(agent):
     return [p.detach().clone() for p in agent.actor.parameters()] + [p.detach().clone() for p in agent.critics.parameters()]
 
 
+def test_a_checkpointed_course_restores_into_a_fresh_one_whatever_it_drew():
+    """A run's environment, its motor-delay filter per vehicle once the curriculum draws delays,
+    goes back into the fresh environment a resume builds (whose filter is one shared number)."""
+    from quadrl.rl import state_tree
+
+    run = AdaptiveTrainingEnv(6, SHORT)
+    run.set_progress(1.0)
+    run.reset(seed=4)
+    for _ in range(200):
+        run.step(np.zeros((6, 4)))
+    assert np.ndim(run.parts[0][0].core.effects["motor_delay"]._filter.blend) > 0
+    fresh = AdaptiveTrainingEnv(6, SHORT)
+    fresh.set_progress(0.0)
+    fresh.reset(seed=4)
+    assert np.ndim(fresh.parts[0][0].core.effects["motor_delay"]._filter.blend) == 0
+    restored = state_tree.restore(fresh, state_tree.capture(run))
+    a, b = run.step(np.full((6, 4), 0.1)), restored.step(np.full((6, 4), 0.1))
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+
+
 def test_adaptive_training_resumes_exactly_and_writes_its_policy(tmp_path):
     config = TrainConfig("adaptive", TINY, seed=1, test_every=3, checkpoint_every=2, adaptive=SHORT)
     whole = train(config, tmp_path / "a", progress=False)

@@ -177,6 +177,8 @@ def restore(template: Any, tree: Any) -> Any:
             except ValueError as e:
                 fail(where, str(e))
         if isinstance(current, np.ndarray):
+            if isinstance(value, (bool, int, float)):  # a setting one number holds for all, here as in the run
+                return value
             if not node(value, _ARRAY) or not isinstance(value[_ARRAY], torch.Tensor):
                 fail(where, "expected an array")
             saved = value[_ARRAY].numpy()
@@ -194,6 +196,11 @@ def restore(template: Any, tree: Any) -> Any:
             with torch.no_grad():
                 current.copy_(value)
             return current
+        if isinstance(current, (bool, int, float, np.generic)) and node(value, _ARRAY) and isinstance(value[_ARRAY], torch.Tensor):
+            # A number in the fresh object, an array in the run: a per-vehicle setting that was one
+            # shared number when the object was built (the motor delay's blend once each vehicle
+            # draws its own).
+            return value[_ARRAY].numpy().copy()
         if isinstance(current, (bool, int, float, str, np.generic)):
             if value is not None and not isinstance(value, (bool, int, float, str)):
                 fail(where, f"expected a {type(current).__name__}")
