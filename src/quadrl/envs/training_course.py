@@ -35,7 +35,7 @@ class TrainingCourseTask:
     crash (the reward is on the unclipped error)."""
     OBSERVED_ERROR_MAX_M = 1.0  # as the payload course [paper 4.2]
     HUB_EXTRA_M = 0.1  # as the payload course's pick-up [paper 4.2]
-    LEGS = 3
+    LEGS = 3  # [chosen] as the payload course's three legs [paper 4.2]
 
     def __init__(self, steps_per_leg: int, max_load: float = 1.0, pickup_probability: float = 0.75,
                  drop_probability: float = 0.5):

@@ -69,7 +69,8 @@ RANGE_LIMITS = {
     "inertia_scale_paper": (0.01, 10.0, "factor on the paper vehicles' inertia"),
     "inertia_scale_agile": (0.01, 10.0, "factor on the agile vehicles' inertia"),
 }
-"""The ranges :class:`AdaptiveConfig` accepts, and their units."""
+"""The ranges :class:`AdaptiveConfig` accepts, and their units [chosen: past every stress ladder's
+hardest level, short of values the model cannot fly at all]."""
 
 
 def _default_ranges() -> dict[str, Range]:
