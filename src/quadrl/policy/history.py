@@ -65,10 +65,6 @@ class HistoryWindow:
         self.observations = np.zeros((self.n, self.history, OBS_WIDTH), np.float32)
         self.actions = np.zeros((self.n, self.history, ACT_WIDTH), np.float32)
 
-    @property
-    def width(self) -> int:
-        return input_width(self.history)
-
     def reset(self, index, obs: np.ndarray) -> None:
         """New episodes for the vehicles at ``index``, whose first observations are ``obs`` ``(len(index), 12)``."""
         index = np.atleast_1d(np.asarray(index, dtype=np.int64))
