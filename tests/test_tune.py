@@ -37,6 +37,17 @@ def test_mapping_round_trip():
     np.testing.assert_allclose(to_values(to_search(np.full(12, 5.0), *bounds("velocity-pid")), *bounds("velocity-pid")), 5.0)
 
 
+def test_the_shipped_gains_score_their_recorded_fitness_to_the_last_bit():
+    # The tuning fitness flies through the shared flight loop (quadrl.envs.flight); the shipped
+    # tuned gains must still score exactly what their tuning run recorded.
+    from quadrl.controllers.gains import GAIN_NAMES, TRAJECTORY_NAMES, shipped_gains_path
+
+    gains = load_gains(shipped_gains_path("tuned-pose"))
+    values = np.array([[gains.gains[k] for k in GAIN_NAMES] + [gains.trajectory[k] for k in TRAJECTORY_NAMES]])
+    assert gains.provenance["vehicles"] == 100
+    assert fitness.pose_fitness(values, fitness.evaluation_set(100))[0] == gains.provenance["best_fitness"]
+
+
 def test_soft_clip():
     np.testing.assert_allclose(fitness.soft_clip([0.0, 150.0, 200.0, 209.0, 300.0]), [0.0, 150.0, 200.0, 203.0, 210.0])
 

@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 from quadrl.controllers.base import Controller, Targets
 from quadrl.envs.core import Failure, QuadrotorCore
 from quadrl.envs.effects import describe, parse_disturbances
+from quadrl.envs.flight import FlightStep, fly_once
 from quadrl.envs.gym_envs import make_vector_env as _make_task_env
 from quadrl.envs.observation import E_POS
 from quadrl.envs.tasks import TASKS as TASK_REGISTRY
@@ -121,10 +122,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     env = make_vector_env(config, n, autoreset=False)
     core = env.core
     seeds = [test_seed(config.seed, t) for t in numbers]
-    obs, info = env.reset(seed=seeds, options=options)
-    controller.reset(n, core.dt)
-    vehicles = [core.vehicles.as_dict(i) for i in range(n)]
-    previous_target = np.full((n, 3), np.nan)
+    vehicles: list[dict] = []
     # What each step must keep: the waypoint metrics need speeds and errors, trajectories all
     # four; the payload course's outcome needs none.
     spec = TASK_REGISTRY[config.task]
@@ -132,8 +130,24 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     course = "completion_time" in spec.metrics
     keep_metrics = settles or config.record_trajectories
     positions, eulers, speeds, errors, true_errors = [], [], [], [], []
+    outcome = {
+        "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8), "steps": np.zeros(n, np.int64),
+        "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
+        "end_error": np.full(n, np.nan),
+    }
+    previous_target = np.full((n, 3), np.nan)
 
-    def record(state) -> None:
+    def act(obs: np.ndarray, info: dict) -> np.ndarray:
+        nonlocal previous_target
+        target = info["target"]
+        changed = np.any(target != previous_target, axis=1)
+        previous_target = target
+        return controller.act(obs, Targets(target, core.target_yaw.copy(), changed))
+
+    def record(flight: FlightStep) -> None:
+        state = core.sim.state
+        if flight.step == 0:  # the vehicles as drawn (the payload course changes them in flight)
+            vehicles.extend(core.vehicles.as_dict(i) for i in range(n))
         if keep_metrics:
             speeds.append(np.linalg.norm(state[:, st.VEL], axis=1))
             errors.append(core.measurement.obs[:, E_POS].copy())
@@ -142,38 +156,21 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         if config.record_trajectories:
             positions.append(state[:, st.POS].copy())
             eulers.append(st.quaternion_to_euler(state[:, st.QUAT]))
-
-    record(core.sim.state)
-    active = np.ones(n, dtype=bool)
-    if on_step is not None:
-        on_step(core, np.zeros(n, dtype=bool))
-    outcome = {
-        "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8), "steps": np.zeros(n, np.int64),
-        "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
-        "end_error": np.full(n, np.nan),
-    }
-    while active.any():
-        target = info["target"]
-        changed = np.any(target != previous_target, axis=1)
-        previous_target = target
-        # Finished vehicles coast at hover commands and show the controller a neutral (zero)
-        # observation, so their states, and the controller's memory of them, stay finite.
-        obs = np.where(active[:, None], obs, np.float32(0.0))
-        action = np.asarray(controller.act(obs, Targets(target, core.target_yaw.copy(), changed)), dtype=np.float64)
-        action[~active] = 0.0
-        obs, _, terminated, truncated, info = env.step(action)
-        record(core.sim.state)
-        done = active & (terminated | truncated)
+        done, info = flight.ended, flight.info
         if on_step is not None:
             on_step(core, done)
+        if not done.any():
+            return
         outcome["success"][done] = info["is_success"][done]
         outcome["failure"][done] = info["failure"][done]
         outcome["steps"][done] = core.steps[done]
-        outcome["end_error"][done] = np.linalg.norm(core.target_position[done] - core.sim.state[done][:, st.POS], axis=1)
+        outcome["end_error"][done] = np.linalg.norm(core.target_position[done] - state[done][:, st.POS], axis=1)
         if "waypoints_reached" in info:
             outcome["waypoints_reached"][done] = info["waypoints_reached"][done]
             outcome["completion_time"][done] = info["completion_time"][done]
-        active &= ~done
+
+    controller.reset(n, core.dt)
+    fly_once(env, act, seed=seeds, options=options, on_step=record)
     positions, eulers, speeds, errors, true_errors = (np.stack(a) if a else None for a in (positions, eulers, speeds, errors, true_errors))
     rows, trajectories = [], []
     dt = core.dt

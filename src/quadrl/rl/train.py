@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from quadrl.envs.flight import FlightStep, fly_once
 from quadrl.envs.gym_envs import WaypointVectorEnv
 from quadrl.envs.observation import E_POS
 from quadrl.envs.wrappers import VelocityCommandVectorEnv
@@ -158,25 +159,25 @@ def new_state(config: TrainConfig, device: str | torch.device | None = "cpu") ->
 
 
 def _test_flights(env, act, n: int, seed: int, gamma: float) -> dict[str, np.ndarray]:
-    """Fly ``n`` deterministic test vehicles of ``env`` once each (``act(obs) -> actions``, called
-    every step with every vehicle's observation); per vehicle: success, return, discounted return
-    and the final position error (NaN for a failure)."""
-    obs, _ = env.reset(seed=seed)
-    done = np.zeros(n, bool)
+    """Fly ``n`` deterministic test vehicles of ``env`` once each (:func:`quadrl.envs.flight.fly_once`;
+    ``act(obs) -> actions``); per vehicle: success, return, discounted return and the final
+    position error (NaN for a failure)."""
     ret = np.zeros(n)
     discounted = np.zeros(n)
-    discount = 1.0
     success = np.zeros(n, bool)
     final_error = np.full(n, np.nan)
-    while not done.all():
-        obs, reward, term, trunc, info = env.step(act(obs))
-        ret += np.where(done, 0.0, reward)
-        discounted += np.where(done, 0.0, discount * reward)
-        discount *= gamma
-        ended = (term | trunc) & ~done
-        success[ended] = info["is_success"][ended]
-        final_error[ended] = np.linalg.norm(obs[ended, E_POS], axis=1)
-        done |= ended
+
+    def score(flight: FlightStep) -> None:
+        if flight.step == 0:
+            return
+        flying = flight.flying
+        ret[flying] += flight.reward[flying]
+        discounted[flying] += gamma ** (flight.step - 1) * flight.reward[flying]
+        ended = flight.ended
+        success[ended] = flight.info["is_success"][ended]
+        final_error[ended] = np.linalg.norm(flight.obs[ended][:, E_POS], axis=1)
+
+    fly_once(env, lambda obs, info: act(obs), seed=seed, on_step=score)
     return {"success": success, "return": ret, "discounted": discounted, "error": np.where(success, final_error, np.nan)}
 
 

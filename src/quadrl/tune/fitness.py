@@ -9,11 +9,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 from quadrl.controllers.base import Targets
 from quadrl.controllers.gains import GAIN_NAMES, TRAJECTORY_NAMES, PIDGains
 from quadrl.controllers.pose_pid import PosePID, VelocityPID
-from quadrl.envs.core import CRASH_REWARD, REWARD_WEIGHTS, CoreConfig, QuadrotorCore
+from quadrl.envs.core import CRASH_REWARD, CoreConfig
+from quadrl.envs.flight import FlightStep, fly_once
+from quadrl.envs.gym_envs import QuadrotorVectorEnv
 from quadrl.envs.observation import BODY_RATES, PHI, THETA, Measurement
 from quadrl.envs.tasks import WaypointTask, spawn_attitude
 from quadrl.sim.motors import normalized_to_rpm
@@ -65,19 +68,20 @@ def population_gains(controller: str, values: np.ndarray, n_vehicles: int) -> PI
     return PIDGains(controller, gains, trajectory)
 
 
-_CORES: dict[int, QuadrotorCore] = {}
+_ENVS: dict[int, QuadrotorVectorEnv] = {}
 
 
-def _pose_core(n: int) -> QuadrotorCore:
-    """A waypoint-task core for ``n`` vehicles, built once per size and reused: every reset
+def _pose_env(n: int) -> QuadrotorVectorEnv:
+    """A waypoint-task environment for ``n`` vehicles, built once per size and reused: every reset
     fixes the vehicles and starts, so nothing carries over between candidates."""
-    if n not in _CORES:
-        core = QuadrotorCore(WaypointTask(POSE_STEPS), n, CoreConfig(CONTROL_HZ, "training", False))
+    if n not in _ENVS:
+        env = QuadrotorVectorEnv(WaypointTask(POSE_STEPS), CoreConfig(CONTROL_HZ, "training", False), n,
+                                 AutoresetMode.DISABLED)
         for i in range(n):
-            core.seed(i, i)
-        _CORES.clear()
-        _CORES[n] = core
-    return _CORES[n]
+            env.core.seed(i, i)
+        _ENVS.clear()
+        _ENVS[n] = env
+    return _ENVS[n]
 
 
 def pose_scores(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
@@ -87,26 +91,30 @@ def pose_scores(values: np.ndarray, eval_set: EvaluationSet) -> np.ndarray:
     values = np.atleast_2d(values)
     c, v = values.shape[0], len(eval_set)
     n = c * v
-    core = _pose_core(n)
+    env = _pose_env(n)
     tiled = Vehicles.concatenate([eval_set.vehicles] * c)
-    core.reset(
-        np.arange(n),
-        {"vehicle": {k: getattr(tiled, k) for k in ("d", "r", "L", "m")},
-         "position": np.tile(eval_set.start_position, (c, 1)), "euler": np.tile(eval_set.start_euler, (c, 1))},
-    )
+    options = {"vehicle": {k: getattr(tiled, k) for k in ("d", "r", "L", "m")},
+               "position": np.tile(eval_set.start_position, (c, 1)), "euler": np.tile(eval_set.start_euler, (c, 1))}
     controller = PosePID(population_gains("pose-pid", values, v))
-    controller.reset(n, core.dt)
+    controller.reset(n, env.core.dt)
     zeros3, zeros = np.zeros((n, 3)), np.zeros(n)
     targets = Targets(zeros3, zeros, np.ones(n, dtype=bool))
     no_change = Targets(zeros3, zeros, np.zeros(n, dtype=bool))
     total = np.zeros(n)
     crashed = np.zeros(n, dtype=bool)
-    w_pos, w_tilt, w_yaw = REWARD_WEIGHTS
-    for step in range(POSE_STEPS):
-        action = controller.act(core.observe(), targets if step == 0 else no_change)
-        reward, terminated, _ = core.step(action)
-        crashed |= terminated
-        total += np.where(crashed, 0.0, -reward)
+    first = [True]
+
+    def act(obs: np.ndarray, info: dict) -> np.ndarray:
+        action = controller.act(obs, targets if first[0] else no_change)
+        first[0] = False
+        return action
+
+    def score(flight: FlightStep) -> None:
+        # A crash scores CRASH_SCORE whatever came before; every flight lasts the 500 steps.
+        crashed[flight.terminated & flight.flying] = True
+        total[flight.flying & ~crashed] -= flight.reward[flight.flying & ~crashed]
+
+    fly_once(env, act, options=options, on_step=score)
     scores = np.where(crashed, CRASH_SCORE, total / POSE_STEPS)
     return scores.reshape(c, v)
 
