@@ -514,3 +514,17 @@ def test_reproduce_itself_discards_before_resuming(finished_jobs, tmp_path, caps
         module.reproduce(config, out, progress=False, resume=True)
     assert seen == {"resume": True, "marker": False}
     assert "pose-pid/payload: tests.csv has 1 tests" in capsys.readouterr().err
+
+
+def test_metrics_of_a_run_resumed_by_a_newer_quadrl_keep_every_column(tmp_path):
+    # A checkpoint's early rows lack the columns a newer quadrl logs; the CSV holds them all,
+    # the old rows' new cells empty (resuming such a run failed with a csv ValueError).
+    import csv
+
+    from quadrl.io import write_csv
+
+    path = write_csv(tmp_path / "metrics.csv", [{"episode": 1, "test_return": -3.0},
+                                                {"episode": 2, "test_return": -2.0, "test_discounted_return": -1.5}])
+    rows = list(csv.DictReader(path.open()))
+    assert list(rows[0]) == ["episode", "test_return", "test_discounted_return"]
+    assert rows[0]["test_discounted_return"] == "" and rows[1]["test_discounted_return"] == "-1.5"

@@ -160,10 +160,14 @@ def write_json(path: str | os.PathLike, data: Any) -> Path:
 
 
 def write_csv(path: str | os.PathLike, rows: Iterable[dict]) -> Path:
+    """``rows`` as CSV, written atomically. The columns are every key of any row, in the order
+    they first appear, and a row without one leaves it empty: a run resumed by a newer quadrl
+    logs columns its older rows lack."""
     rows = list(rows)
     buf = io.StringIO()
     if rows:
-        writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        columns = list(dict.fromkeys(key for row in rows for key in row))
+        writer = csv.DictWriter(buf, fieldnames=columns, restval="", lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
     return atomic_write_text(path, buf.getvalue())
