@@ -77,6 +77,23 @@ def test_protocol_is_deterministic_and_batch_independent():
     assert a.rows != c.rows
 
 
+def test_a_sweep_in_one_batch_flies_what_batches_of_128_fly():
+    # Map sweeps fly in one batch (report.experiments.MAP_BATCH_SIZE); a learned policy with its
+    # integral, on the disturbed course, gives the same rows in one batch as in small ones.
+    config = dict(task="payload", disturbances=True, successes=24, max_tests=24, seed=1_000_003)
+    one = evaluate(controllers.load("fully-learned"), EvaluationConfig(batch_size=24, **config), progress=False)
+    small = evaluate(controllers.load("fully-learned"), EvaluationConfig(batch_size=5, **config), progress=False)
+    assert one.rows == small.rows and 0 < one.summary["successes"]
+
+
+def test_progress_moves_within_a_batch_and_never_past_the_tests():
+    told = []
+    config = EvaluationConfig(task="payload", successes=5, max_tests=30, batch_size=12, seed=2)  # flights end apart
+    result = evaluate(controllers.load("pose-pid", gains="paper-pose"), config, progress=False, on_tests=told.append)
+    assert len(told) > 1 and all(k > 0 for k in told)  # more than one tick for a single batch of 12
+    assert result.summary["tests"] <= sum(told) <= config.max_tests
+
+
 def test_hover_controller_fails_everything_with_reasons():
     result = evaluate(controllers.load("hover"), EvaluationConfig(task="waypoint", successes=1, max_tests=16, batch_size=16), progress=False)
     assert result.summary["tests"] == 16 and result.summary["successes"] == 0

@@ -209,8 +209,10 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
 def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig(), *, progress: bool = True,
              on_tests: Callable[[int], None] | None = None) -> EvaluationResult:
     """Run the protocol: batches of ``config.batch_size`` tests until ``config.successes``
-    successes or ``config.max_tests`` tests. ``on_tests(k)`` is told, after each batch, how many
-    of its tests the run keeps (a caller's progress bar)."""
+    successes or ``config.max_tests`` tests. ``on_tests(k)`` is told, as flights end, how many
+    just ended (a caller's progress bar: it moves within a batch; a run that reaches its
+    successes early keeps fewer tests than it flew in its last batch, never more than
+    ``max_tests`` in all)."""
     started = time.perf_counter()
     rows: list[dict] = []
     trajectories: list[dict] = []
@@ -219,8 +221,8 @@ def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig
     with bar:
         while successes < config.successes and len(rows) < config.max_tests:
             n = min(config.batch_size, config.max_tests - len(rows))
-            batch_rows, batch_traj = fly_batch(controller, config, len(rows), n)
-            kept = len(rows)
+            tell = None if on_tests is None else (lambda core, ended: ended.any() and on_tests(int(ended.sum())))
+            batch_rows, batch_traj = fly_batch(controller, config, len(rows), n, tell)
             for k, row in enumerate(batch_rows):
                 rows.append(row)
                 if config.record_trajectories:
@@ -228,8 +230,6 @@ def evaluate(controller: Controller, config: EvaluationConfig = EvaluationConfig
                 successes += row["success"]
                 if successes >= config.successes:
                     break
-            if on_tests is not None:
-                on_tests(len(rows) - kept)
             bar.n = min(successes, config.successes)
             bar.set_postfix(tests=len(rows), rate=f"{successes / len(rows):.1%}")
             bar.refresh()

@@ -53,6 +53,12 @@ needs."""
 MAP_EXPERIMENTS = ("waypoint", "payload")
 """The experiments the paper draws success-rate maps for."""
 
+MAP_BATCH_SIZE = 1000
+"""Vehicles a map sweep flies at once [chosen: a step's fixed Python cost is shared by the whole
+sweep; measured on this 2-core CPU, one thread, a 1000-test payload sweep took 5.1 s against
+8.1 s in batches of 128 for the fully-learned policy, 5.6 against 13.6 s for the pose PID]. The
+results do not depend on it (tests/test_batch_determinism.py)."""
+
 MAP_SEED_OFFSET = 1_000_003
 """Map sweeps use seed ``seed + MAP_SEED_OFFSET`` [chosen: far from any seed a user types]."""
 
@@ -119,7 +125,8 @@ def _experiment_config(config: ReproduceConfig, experiment: Experiment) -> Evalu
 
 def _map_config(config: ReproduceConfig, experiment: Experiment) -> EvaluationConfig:
     return EvaluationConfig(task=experiment.task, disturbances=experiment.disturbances, successes=config.map_tests,
-                            max_tests=config.map_tests, batch_size=config.batch_size, seed=config.seed + MAP_SEED_OFFSET)
+                            max_tests=config.map_tests, batch_size=max(config.batch_size, MAP_BATCH_SIZE),
+                            seed=config.seed + MAP_SEED_OFFSET)
 
 
 def fingerprint(config: ReproduceConfig, name: str) -> str:
@@ -291,7 +298,7 @@ def run_experiments(config: ReproduceConfig, out, *, progress: bool = True, resu
     folders = [out / "experiments" / c / (f"map-{e.name}" if is_map else e.name) for c, e, is_map in jobs]
     # The bar counts tests, its total known up front: each experiment counts as its cap of
     # tests (a sweep flies exactly its count), and the bar jumps over what an experiment that
-    # reached its successes early did not fly. Tests are counted as each batch ends.
+    # reached its successes early did not fly. Tests are counted as their flights end.
     bar = tqdm(total=sum(e.max_tests for e in evaluations), desc="reproduce", unit="test", disable=not progress, smoothing=0.05)
     done: dict[int, EvaluationResult] = {}
     for i, (controller_name, _, _) in enumerate(jobs):
