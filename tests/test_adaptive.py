@@ -259,6 +259,43 @@ def test_cli_history_is_checked_in_one_line(argv, message, capsys):
     assert code == 2 and message in err[-1] and not any("Traceback" in line for line in err), err
 
 
+@pytest.mark.parametrize("text, message", [
+    ('{"ranges": {"noise": {"lo": 0.0, "hi": 0.9}}}', "ranges['noise'] = [0, 0.9] must lie in [0, 0.5]"),
+    ('{"ranges": {"noise": {"lo": 0.0}}}', "must give lo and hi, and may give p and log"),
+    ('{"ranges": [1]}', "ranges = [1] must map effect names"),
+    ('{"histroy": 3}', "unknown field(s) ['histroy']"),
+    ('{"agile_share": 2}', "agile_share = 2 must be a number in [0, 1]"),
+    ("[1]", "must hold a JSON object of AdaptiveConfig fields"),
+    ("{x", "is not a readable JSON file"),
+    (None, "does not exist"),
+])
+def test_cli_adaptive_config_files_are_checked_in_one_line(text, message, tmp_path, capsys):
+    from quadrl.cli import main
+
+    path = tmp_path / "config.json"
+    if text is not None:
+        path.write_text(text)
+    try:
+        code = main(["train", "--controller", "adaptive", "--adaptive-config", str(path), "--out", str(tmp_path / "run")])
+    except SystemExit as stop:
+        code = stop.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and message in err[-1] and str(path) in err[-1] and len(err) == 1, err
+    assert not (tmp_path / "run").exists() or not any((tmp_path / "run").iterdir())
+
+
+def test_cli_adaptive_config_file_is_what_trains(tmp_path):
+    from quadrl.cli import adaptive_config_file
+
+    path = tmp_path / "config.json"
+    path.write_text('{"history": 2, "agile_share": 0.25, "ranges": {"noise": {"lo": 0.0, "hi": 0.1, "p": 0.5}}}')
+    config = adaptive_config_file(str(path), None)
+    assert config.history == 2 and config.agile_share == 0.25 and config.ranges["noise"] == Range(0.0, 0.1, 0.5)
+    assert config.ranges["wind"] == AdaptiveConfig().ranges["wind"]  # the rest default
+    assert adaptive_config_file(str(path), 5).history == 5  # --history wins
+    assert AdaptiveConfig.from_dict(config.to_dict()) == config
+
+
 def test_a_transition_budget_and_per_transition_updates(tmp_path):
     from dataclasses import replace
 

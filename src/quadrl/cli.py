@@ -182,6 +182,10 @@ def validate_train(args: argparse.Namespace) -> None:
         raise ValueError("--episodes and --env-steps are two budgets: give one of them")
     if args.history is not None and args.controller != "adaptive":
         raise ValueError(f"--history is for the adaptive controller only, not --controller {args.controller}")
+    if args.adaptive_config is not None:
+        if args.controller != "adaptive":
+            raise ValueError(f"--adaptive-config is for the adaptive controller only, not --controller {args.controller}")
+        args.adaptive = adaptive_config_file(args.adaptive_config, args.history)  # a bad file fails before training starts
     if args.backend == "ray":
         _require_ray("--backend ray")
     if args.velocity_gains is not None:
@@ -197,6 +201,30 @@ def validate_train(args: argparse.Namespace) -> None:
             raise ValueError(f"--device cuda: {str(err).split(': ', 1)[1]}") from None
 
 
+def adaptive_config_file(path: str, history: int | None):
+    """The :class:`~quadrl.rl.adaptive.AdaptiveConfig` of a JSON file of its fields (any subset;
+    ``ranges`` by name, each ``{"lo", "hi", "p", "log"}``), ``history`` (``--history``) over
+    the file's. One-line ``ValueError`` naming the file."""
+    import json
+
+    from quadrl.rl.adaptive import AdaptiveConfig
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"--adaptive-config: {path} does not exist") from None
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise ValueError(f"--adaptive-config: {path} is not a readable JSON file ({str(err).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"--adaptive-config: {path} must hold a JSON object of AdaptiveConfig fields")
+    if history is not None:
+        data["history"] = history
+    try:
+        return AdaptiveConfig.from_dict(data)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"--adaptive-config {path}: {err}") from None
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     out = checks.output_dir("--out", Path("results") / "train" / f"{args.controller}-{args.preset}") if args.out is None else args.out
 
@@ -210,8 +238,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         overrides = {"episodes": args.episodes, "env_steps": 0}  # episodes become the budget, whatever the preset counted
     if args.env_steps is not None:
         overrides = {"env_steps": args.env_steps}
-    adaptive = None
-    if args.controller == "adaptive":
+    adaptive = getattr(args, "adaptive", None)
+    if args.controller == "adaptive" and adaptive is None:
         from quadrl.rl.adaptive import AdaptiveConfig
 
         adaptive = AdaptiveConfig(history=8 if args.history is None else args.history)
@@ -401,6 +429,9 @@ def build_parser() -> argparse.ArgumentParser:
          help="where the networks learn (default: cuda when torch sees a GPU, else cpu); the simulator runs on the CPU")
     _arg(tr, "--history", type=int, default=None, check=checks.integer(0, 64),
          help="adaptive only: past control steps the policy sees, 0 to 64 (default 8; 0 is the ablation without a history)")
+    _arg(tr, "--adaptive-config", default=None,
+         help="adaptive only: a JSON file of the training distribution's fields (quadrl.rl.adaptive.AdaptiveConfig: rates, "
+              "shares, loads, curriculum, bonus, ranges; any subset, the rest default; --history wins over its history)")
     _arg(tr, "--velocity-gains", default=None,
          help="cascade only: the velocity PID's gains, a file or a shipped name (default: the shipped tuned-velocity)")
     _arg(tr, "--resume", action="store_true", help="continue from the checkpoint(s) in --out")

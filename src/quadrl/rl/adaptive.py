@@ -162,7 +162,20 @@ class AdaptiveConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"adaptive config: unknown field(s) {unknown}; allowed: {', '.join(sorted(known))}")
-        return cls(**{**d, "ranges": {k: Range(**v) if isinstance(v, dict) else v for k, v in d.get("ranges", {}).items()}})
+        ranges = d.get("ranges", {})
+        if not isinstance(ranges, dict):
+            raise ValueError(f"adaptive config: ranges = {ranges!r} must map effect names to {{lo, hi, p, log}}")
+        return cls(**{**d, "ranges": {k: _range_of(k, v) for k, v in ranges.items()}})
+
+
+def _range_of(name: str, value) -> "Range":
+    """A :class:`Range` from its dict form (``lo`` and ``hi``, optional ``p`` and ``log``)."""
+    if isinstance(value, Range) or not isinstance(value, dict):
+        return value  # AdaptiveConfig names what is wrong with it
+    known = {f.name for f in fields(Range)}
+    if not {"lo", "hi"} <= set(value) <= known:
+        raise ValueError(f"adaptive config: ranges[{name!r}] = {value!r} must give lo and hi, and may give p and log")
+    return Range(**value)
 
 
 NEUTRAL_EFFECTS = {"inertia_scale": 1.0, "latency": 0, "motor_delay": 0.0, "rpm_max": MAX_RPM, "motor_fault": 1.0,
