@@ -34,6 +34,13 @@ def test_every_results_block_of_the_readme_is_its_results_file():
         assert (ROOT / "docs" / "figures" / name).is_file(), name
 
 
+def test_every_kept_figure_is_one_the_readme_shows():
+    # A figure in docs/figures that the README does not show goes stale unseen (the report draws
+    # every figure in results/figures).
+    for path in (ROOT / "docs" / "figures").iterdir():
+        assert f"docs/figures/{path.name}" in README, f"docs/figures/{path.name} is not in the README: remove it"
+
+
 def test_update_keeps_the_sources_rewrites_a_stale_block_and_names_it(tmp_path):
     stale = README.replace("| fully learned | success rate |", "| fully learned | success rate (stale) |", 1)
     path = tmp_path / "README.md"
