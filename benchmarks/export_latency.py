@@ -110,7 +110,7 @@ def main() -> None:
     import torch
 
     from quadrl.controllers.learned import LearnedController
-    from quadrl.controllers.position_integral import PositionIntegral
+    from quadrl.policy.integral import PositionIntegral
     from quadrl.deploy import export
     from quadrl.deploy.c_export import CFLAGS
     from quadrl.deploy.onnx_export import session

@@ -9,7 +9,7 @@ the actor is flown through
 - the payload course (with the paper's noise and motor delay; ``--tests`` vehicles): success,
 
 and the run resumes. The policy flies as ``quadrl evaluate`` flies it: with the position integral
-(:mod:`quadrl.controllers.position_integral`; ``--no-integral``: the network alone). Training
+(:mod:`quadrl.policy.integral`; ``--no-integral``: the network alone). Training
 time is the run's own wall clock (checkpoint writes included,
 evaluations and reloads not). The targets are issue 12's, at least the paper's figures:
 

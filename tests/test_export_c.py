@@ -22,14 +22,14 @@ import torch
 from quadrl.cli import main
 from quadrl.controllers.base import Targets
 from quadrl.controllers.learned import LearnedController
-from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M)
 from quadrl.deploy import EXPORTABLE, export
 from quadrl.deploy.c_export import CFLAGS, CController, CPolicy, compile_shared, to_c
 from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, replay, synthetic_observations
 from quadrl.deploy.policy import ExportedPolicy, layers_of, read_policy
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 from quadrl.policy.actor import Actor
+from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M)
 
 TOLERANCE = 1e-5
 DT = 1.0 / 40.0

@@ -20,8 +20,6 @@ import torch
 from quadrl.cli import main
 from quadrl.controllers.base import Targets
 from quadrl.controllers.learned import LearnedController, shipped_policy_path
-from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M, PositionIntegral)
 from quadrl.deploy import EXPORTABLE, export
 from quadrl.deploy.onnx_export import (GAINS_KEY, INTEGRAL_KEY, OPSET, PROVENANCE_KEY, RATE_KEY, OnnxController,
                                        onnx_metadata, session, to_onnx)
@@ -29,6 +27,8 @@ from quadrl.deploy.parity import observation_set, offset_sequences, record_fligh
 from quadrl.deploy.policy import ExportedPolicy, file_sha256, layers_of
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 from quadrl.policy.actor import Actor
+from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M, PositionIntegral)
 
 TOLERANCE = 1e-5
 DT = 1.0 / 40.0

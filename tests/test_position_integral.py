@@ -8,10 +8,10 @@ import pytest
 
 from quadrl import controllers
 from quadrl.controllers.learned import LearnedController, blocked_deterministic
-from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M, PositionIntegral)
 from quadrl.envs.observation import E_POS, OBS_SIZE
 from quadrl.eval.protocol import EvaluationConfig, evaluate
+from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M, PositionIntegral)
 
 
 def obs_with_error(*errors) -> np.ndarray:

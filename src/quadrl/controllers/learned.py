@@ -21,12 +21,12 @@ import torch
 
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.controllers.gains import PIDGains, gains_from_dict
-from quadrl.controllers.position_integral import PositionIntegral
 from quadrl.controllers.pose_pid import VelocityPID
 from quadrl.controllers.velocity_commands import velocity_to_motors
 from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
 from quadrl.policy.history import HistoryWindow
+from quadrl.policy.integral import PositionIntegral
 
 PAPER_LEARNED = ("fully-learned", "fixed", "cascade")
 """The paper's three learned controllers [paper 3.1]."""
@@ -86,7 +86,7 @@ class LearnedController:
     """A trained actor as a batch controller.
 
     ``integral`` (default True): the policy reads the target shifted by the integral of its
-    position error (:mod:`quadrl.controllers.position_integral`), which removes the steady-state
+    position error (:mod:`quadrl.policy.integral`), which removes the steady-state
     offset a static policy holds on vehicles other than the fixed one. False flies the network
     alone, as the paper does."""
 

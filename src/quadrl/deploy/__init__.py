@@ -6,7 +6,7 @@ the command line.
 
 Every export takes SPEC 3's 12 values and flies what ``quadrl.controllers.load(controller)``
 flies: by default the network with the position integral outside it
-(:mod:`quadrl.controllers.position_integral`), which the ONNX and C exports keep as their state
+(:mod:`quadrl.policy.integral`), which the ONNX and C exports keep as their state
 (:mod:`quadrl.deploy.onnx_export`, :mod:`quadrl.deploy.c_export`); ``integral=False`` exports the
 network alone (``load(controller, integral=False)``, the paper's controller). A C export of the
 default can also be built without it (``-DQUADRL_POLICY_NO_INTEGRAL``).

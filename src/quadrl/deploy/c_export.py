@@ -26,7 +26,7 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   target_yaw, action)``; ``quadrl_policy_act`` is that with a target yaw of 0 (both paper tasks).
   The target position is not needed (the velocity PID reads no position).
 - The position integral (every learned controller flies with it by default,
-  :class:`quadrl.controllers.learned.LearnedController`; :class:`~quadrl.controllers.position_integral.PositionIntegral`)
+  :class:`quadrl.controllers.learned.LearnedController`; :class:`~quadrl.policy.integral.PositionIntegral`)
   is a member of ``quadrl_policy_state``, ``double position_integral[3]`` (m, world axes), zeroed
   by ``quadrl_policy_reset``. ``quadrl_policy_act`` still takes the 12 values: at every call,
   before the network, ``I <- clip(I + e K dt, -L, L)`` where ``|e| <= R`` (``e = obs[0..2]``,
@@ -35,7 +35,7 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   ``(float)(e + I)``; the cascade's velocity PID reads it unshifted. The double arithmetic is
   numpy's (one rounding per operation, nothing contracted), so the integral is the Python one bit
   for bit and the actions agree as the network does (tests/test_export_c.py); ``|e|^2`` is summed
-  ``(x^2 + y^2) + z^2``, as :class:`~quadrl.controllers.position_integral.PositionIntegral` sums
+  ``(x^2 + y^2) + z^2``, as :class:`~quadrl.policy.integral.PositionIntegral` sums
   it. The export also defines
   ``quadrl_policy_position_integral(s, out[3])``, ``quadrl_policy_integral_enabled()`` and
   ``quadrl_policy_dt_s()``.
@@ -67,10 +67,10 @@ import numpy as np
 from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT_RAD
-from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M)
 from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
 from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy
+from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M)
 
 __all__ = ["CFLAGS", "CONTROL_DT_S", "CController", "CPolicy", "c_double", "c_float", "c_paths", "compile_shared", "to_c"]
 # CONTROL_DT_S (from quadrl.deploy.policy): the period the cascade's velocity PID and the position
@@ -327,11 +327,11 @@ def _motor_code(policy: ExportedPolicy) -> str:
 
 
 def _integral_code() -> str:
-    """The position integral [quadrl.controllers.position_integral.PositionIntegral], in double
+    """The position integral [quadrl.policy.integral.PositionIntegral], in double
     as numpy computes it: the step ``e * (K * dt)`` added where ``|e| <= R`` (0.0 elsewhere),
     then clipped; the network's input is the observation with ``e`` replaced by ``(float)(e + I)``."""
     return "\n".join([
-        "/* Position integral (quadrl.controllers.position_integral.PositionIntegral), in double as in Python:",
+        "/* Position integral (quadrl.policy.integral.PositionIntegral), in double as in Python:",
         " * I <- clip(I + e K dt, -L, L), the step only where |e| <= R (e = obs[0..2]), from I = 0 at the",
         " * reset; then in = obs with in[0..2] = (float)(e + I): what the network reads. */",
         "static void position_integral_input(quadrl_policy_state *s, const float obs[12], float in[12])",
@@ -382,7 +382,7 @@ def _integral_doc(cascade: bool) -> str:
     """The header's account of the position integral, from the Python constants."""
     return "\n".join([
         "",
-        "Position integral (quadrl.controllers.position_integral.PositionIntegral; every learned",
+        "Position integral (quadrl.policy.integral.PositionIntegral; every learned",
         "controller flies with it by default): the state keeps I = s->position_integral[0..2] (double,",
         "m, world axes), 0 after quadrl_policy_reset. At every quadrl_policy_act, before the network:",
         "    e = obs[0..2] (in double);  if |e| <= R:  I <- I + e * (K * dt);  then I <- clip(I, -L, L)",
@@ -467,7 +467,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         *(["#ifndef QUADRL_POLICY_DT_S",
            f"#define QUADRL_POLICY_DT_S {c_double(CONTROL_DT_S)} /* control period (s), 40 Hz [SPEC 5] */",
            "#endif"] if stepped else []),
-        *(["/* The position integral's constants (quadrl.controllers.position_integral); see above. */",
+        *(["/* The position integral's constants (quadrl.policy.integral); see above. */",
            f"#define QUADRL_POLICY_POSITION_INTEGRAL_GAIN {c_double(POSITION_INTEGRAL_GAIN)} /* K (1/s) */",
            f"#define QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M {c_double(POSITION_INTEGRAL_RADIUS_M)} /* R (m) */",
            f"#define QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M {c_double(POSITION_INTEGRAL_LIMIT_M)} /* L (m) */"]

@@ -16,7 +16,7 @@ its own version and traced node names).
   C export carries it as code).
 
 The position integral (on by default, as :class:`~quadrl.controllers.learned.LearnedController`
-flies; :class:`~quadrl.controllers.position_integral.PositionIntegral`) is the graph's state, explicit:
+flies; :class:`~quadrl.policy.integral.PositionIntegral`) is the graph's state, explicit:
 
 - inputs ``obs`` float32 ``[N, 12]`` (as above) and ``state`` float64 ``[N, 3]``, the integral
   ``I`` (m, world axes) after the previous step (zeros at the start of a flight);
@@ -53,9 +53,9 @@ import numpy as np
 
 from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
-from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M)
 from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, integral_constants, integral_rule
+from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M)
 
 OPSET = 17
 """ONNX operator set [chosen: Gemm-13, Relu-14, Tanh-13 and Clip-13 are all in it; onnxruntime >= 1.13 runs it]."""

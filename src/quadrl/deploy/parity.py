@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadrl.controllers.base import Controller, Targets
-from quadrl.controllers.position_integral import POSITION_INTEGRAL_RADIUS_M
 from quadrl.deploy.policy import OBS_SIZE
 from quadrl.envs.observation import E_POS
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
+from quadrl.policy.integral import POSITION_INTEGRAL_RADIUS_M
 
 EDGE = 1e3
 """Magnitude of the edge observations (far beyond any flight: the exports must agree there too)."""

@@ -10,7 +10,7 @@ and output of the exported function (ONNX ``state`` in, ``state_out`` out; in C 
 ``quadrl_policy_state``); the exporters only ever see this description, never the torch module.
 
 The position integral. A learned controller flies by default with the integral of its position
-error outside the network (:class:`quadrl.controllers.position_integral.PositionIntegral`, used by
+error outside the network (:class:`quadrl.policy.integral.PositionIntegral`, used by
 :class:`quadrl.controllers.learned.LearnedController`): the network reads the observation with its
 position error ``e`` replaced by ``e + I``. Its exports carry it (``integral=True``, the default of
 :func:`read_policy`) as the one piece of state they keep beside the cascade's PID: C a member of
@@ -32,9 +32,9 @@ import numpy as np
 
 from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
-from quadrl.controllers.position_integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M)
 from quadrl.deploy.formats import EXPORTABLE
+from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                                  POSITION_INTEGRAL_RADIUS_M)
 
 OBS_SIZE = 12  # [SPEC 3]
 CONTROL_DT_S = 1.0 / 40.0
@@ -57,14 +57,14 @@ OBSERVATION_MEANING = (
 
 def integral_rule(dt_s: float = CONTROL_DT_S) -> str:
     """The position integral as the exports compute it, in words, with the constants of
-    :mod:`quadrl.controllers.position_integral` (as :class:`~quadrl.controllers.position_integral.PositionIntegral`)."""
+    :mod:`quadrl.policy.integral` (as :class:`~quadrl.policy.integral.PositionIntegral`)."""
     return (f"I = (0, 0, 0) (m, world axes) at the start of every flight; at every control step, before the "
             f"network reads the observation: e = obs[0:3] (the position error as given, after its 1 m clip), "
             f"in float64; if |e| <= R: I <- I + e * (K * dt); then each entry I <- clip(I, -L, L); the network "
             f"reads obs with obs[0:3] replaced by float32(e + I) (the cascade's velocity PID reads the unshifted "
             f"obs). K = {POSITION_INTEGRAL_GAIN!r} 1/s, R = {POSITION_INTEGRAL_RADIUS_M!r} m, "
             f"L = {POSITION_INTEGRAL_LIMIT_M!r} m, dt = the control period ({dt_s!r} s), |e| = sqrt((e_x^2 + e_y^2) "
-            f"+ e_z^2) (quadrl.controllers.position_integral.PositionIntegral)")
+            f"+ e_z^2) (quadrl.policy.integral.PositionIntegral)")
 
 
 def integral_constants(dt_s: float = CONTROL_DT_S) -> dict:

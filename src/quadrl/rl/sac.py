@@ -109,7 +109,7 @@ PRESETS: dict[str, SACConfig] = {
     ),
 }
 # [chosen] the fast preset's values, stopped at 600 episodes: flown with the position integral
-# (quadrl.controllers.position_integral), its seed-0 run first met every target of issue 12 at
+# (quadrl.policy.integral), its seed-0 run first met every target of issue 12 at
 # episode 503 (benchmarks/time_to_quality.py, checkpoints every 50 episodes); 600 leaves a margin
 # for the checkpoint-to-checkpoint swings of payload success (75% at 453, 99% at 503).
 PRESETS["quick"] = replace(PRESETS["fast"], preset="quick", episodes=600)
