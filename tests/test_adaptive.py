@@ -422,3 +422,41 @@ def test_a_policy_file_with_a_window_that_does_not_fit_is_refused(random_adaptiv
         bad.write_bytes(struct.pack("<Q", len(raw)) + raw + data[8 + n :])
         with pytest.raises(ValueError, match=message):
             load_policy(bad)
+
+
+# ------------------------------------------------------------------ the integral in training
+def test_training_with_the_integral_feeds_the_actor_the_shifted_error():
+    from dataclasses import replace
+
+    from quadrl.policy.integral import POSITION_INTEGRAL_GAIN
+
+    config = AdaptiveConfig(history=2, leg_s=0.5)
+    on, off = AdaptiveTrainingEnv(8, replace(config, integral=True)), AdaptiveTrainingEnv(8, config)
+    rows_on, _ = on.reset(seed=3)
+    rows_off, _ = off.reset(seed=3)
+    rng = np.random.default_rng(0)
+    restarted_seen, largest = False, 0.0
+    for step in range(160):  # past the 1.5 s episodes of the 40 Hz family: restarts included
+        action = rng.uniform(-0.05, 0.05, (8, 4))
+        restarting = [np.flatnonzero(env._needs_reset) for env, _ in on.parts]
+        rows_on, *_ = on.step(action)
+        rows_off, *_ = off.step(action)
+        value = np.concatenate([i.value for i in on.integrals])
+        largest = max(largest, float(np.abs(value).max()))
+        # the same flights (the integral changes what the actor reads, not the vehicles) ...
+        np.testing.assert_array_equal(rows_on[:, 3:12], rows_off[:, 3:12])
+        # ... and the actor reads e + I, as the flying controller computes it
+        np.testing.assert_allclose(rows_on[:, :3], rows_off[:, :3] + value, atol=1e-6)
+        for (env, _), index, integral in zip(on.parts, restarting, on.integrals):
+            if index.size:  # a new episode starts its integral afresh: one step of it at most
+                restarted_seen = True
+                assert np.all(np.abs(integral.value[index]) <= POSITION_INTEGRAL_GAIN * env.core.dt * 0.3 + 1e-12)
+    assert restarted_seen and largest > 0
+    assert all(i is None for i in off.integrals)
+
+
+def test_the_integral_setting_is_checked_and_recorded():
+    with pytest.raises(ValueError, match="adaptive config: integral = 'yes' must be true or false"):
+        AdaptiveConfig(integral="yes")
+    config = AdaptiveConfig(integral=True)
+    assert AdaptiveConfig.from_dict(config.to_dict()) == config and config.to_dict()["integral"] is True

@@ -119,6 +119,11 @@ class AdaptiveConfig:
     worth more to them than flying on (both trial runs without it collapsed to crashes)."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
+    integral: bool = False
+    """Train with the position integral in the policy's loop (:mod:`quadrl.policy.integral`): the
+    actor reads the error shifted by the integral, in training as in flight, so it can learn to
+    fly with the integrator instead of meeting it only at test time. False: as the paper's
+    policies, the integral is added in flight only."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -128,6 +133,8 @@ class AdaptiveConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
+        if not isinstance(self.integral, (bool, np.bool_)):
+            raise ValueError(f"adaptive config: integral = {self.integral!r} must be true or false")
         ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in self.ranges.items()}
         unknown = sorted(set(ranges) - set(RANGE_LIMITS))
         if unknown:
@@ -273,6 +280,7 @@ class AdaptiveTrainingEnv:
 
     def __init__(self, num_envs: int, config: AdaptiveConfig):
         from quadrl.policy.history import HistoryWindow
+        from quadrl.policy.integral import PositionIntegral
 
         if num_envs < 2:
             raise ValueError(f"num_envs = {num_envs!r}: the adaptive controller trains on two vehicle families, so it needs >= 2")
@@ -291,6 +299,19 @@ class AdaptiveTrainingEnv:
         self.periods = np.concatenate([np.full(env.num_envs, env.core.dt) for env, _ in self.parts])
         """``(N,)`` each vehicle's control period (s)."""
         self._last_obs = [np.zeros((env.num_envs, 12), np.float32) for env, _ in self.parts]
+        """What each family's actors read last (the observation, shifted by the integral where on)."""
+        self.integrals = [PositionIntegral(env.num_envs, env.core.dt) if config.integral else None for env, _ in self.parts]
+        """Each family's position integral (``config.integral``), else None."""
+
+    def _seen(self, k: int, obs: np.ndarray, restarted=None) -> np.ndarray:
+        """What family ``k``'s actors read of ``obs``: the observation, or with the integral on, the
+        error shifted by it (zeroed for the vehicles that ``restarted``; all when None), computed
+        from float64 as the flying controller does."""
+        integral = self.integrals[k]
+        if integral is None:
+            return obs
+        integral.reset(restarted)
+        return integral.shift(np.asarray(obs, dtype=np.float64))
 
     def set_progress(self, fraction: float) -> None:
         """Where training is (share of its budget): sets the curriculum of every family."""
@@ -306,9 +327,10 @@ class AdaptiveTrainingEnv:
             if part_seed is not None:
                 env.seed_randomizer(part_seed)
             obs, _ = env.reset(seed=part_seed)
-            window.reset(np.arange(env.num_envs), obs)
-            self._last_obs[k] = obs
-            rows.append(window.inputs(obs))
+            seen = self._seen(k, obs)
+            window.reset(np.arange(env.num_envs), seen)
+            self._last_obs[k] = seen
+            rows.append(window.inputs(seen))
         self.privileged = np.concatenate([privileged_features(env.core) for env, _ in self.parts])
         return np.concatenate(rows), {}
 
@@ -321,11 +343,12 @@ class AdaptiveTrainingEnv:
             start += env.num_envs
             restarting = np.flatnonzero(env._needs_reset)
             obs, reward, term, trunc, _ = env.step(a)
+            seen = self._seen(k, obs, restarting)
             window.push(self._last_obs[k], a)
             if restarting.size:
-                window.reset(restarting, obs[restarting])
-            self._last_obs[k] = obs
-            rows.append(window.inputs(obs))
+                window.reset(restarting, seen[restarting])
+            self._last_obs[k] = seen
+            rows.append(window.inputs(seen))
             rewards.append(reward)
             terms.append(term)
             truncs.append(trunc)

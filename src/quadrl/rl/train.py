@@ -196,25 +196,29 @@ def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES,
     return _scores(_test_flights(env, lambda obs: agent.act(obs, deterministic=True), n, seed, gamma))
 
 
-def score_adaptive(agent: SAC, history: int, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99) -> dict[str, float]:
-    """The adaptive controller's deterministic test flights, through its history window: the
-    waypoint experiment on the paper's vehicles (40 Hz; ``test_*``) and on the agile ones
-    (100 Hz; ``agile_test_*``)."""
+def score_adaptive(agent: SAC, history: int, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99,
+                   integral: bool = False) -> dict[str, float]:
+    """The adaptive controller's deterministic test flights, through its history window (and the
+    position integral, where it trains with it): the waypoint experiment on the paper's vehicles
+    (40 Hz; ``test_*``) and on the agile ones (100 Hz; ``agile_test_*``)."""
     from quadrl.envs.gym_envs import make_vector_env
     from quadrl.policy.history import HistoryWindow
+    from quadrl.policy.integral import PositionIntegral
 
     out = {}
     for prefix, vehicles in (("test", None), ("agile_test", "agile-waypoint")):
         env = make_vector_env("waypoint", n, mode="experiment", vehicles=vehicles, autoreset=False)
         window = HistoryWindow(n, history, env.core.dt)
+        integrator = PositionIntegral(n, env.core.dt) if integral else None
         fresh = [True]
 
         def act(obs):
+            seen = obs if integrator is None else integrator.shift(np.asarray(obs, dtype=np.float64))
             if fresh[0]:  # the first step: the window holds the first observation
-                window.reset(np.arange(n), obs)
+                window.reset(np.arange(n), seen)
                 fresh[0] = False
-            action = agent.act(window.inputs(obs), deterministic=True)
-            window.push(obs, action)
+            action = agent.act(window.inputs(seen), deterministic=True)
+            window.push(seen, action)
             return action
 
         out.update(_scores(_test_flights(env, act, n, seed, gamma), prefix))
@@ -281,7 +285,8 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                        "alpha": state.agent.alpha, "critic_loss": state.losses.get("critic_loss", float("nan")),
                        "elapsed_s": time.perf_counter() - started}
                 if config.adaptive is not None:
-                    row.update(score_adaptive(state.agent, config.adaptive.history, seed=10_000 + config.seed))
+                    row.update(score_adaptive(state.agent, config.adaptive.history, seed=10_000 + config.seed,
+                                              integral=config.adaptive.integral))
                 else:
                     row.update(score_policy(state.agent, config.controller, seed=10_000 + config.seed, velocity_gains=config.velocity_gains))
                 state.metrics.append(row)
