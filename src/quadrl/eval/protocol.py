@@ -131,7 +131,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     keep_metrics = settles or config.record_trajectories
     positions, eulers, speeds, errors, true_errors = [], [], [], [], []
     outcome = {
-        "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8), "steps": np.zeros(n, np.int64),
+        "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8),
         "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
         "end_error": np.full(n, np.nan),
     }
@@ -163,14 +163,13 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
             return
         outcome["success"][done] = info["is_success"][done]
         outcome["failure"][done] = info["failure"][done]
-        outcome["steps"][done] = core.steps[done]
         outcome["end_error"][done] = np.linalg.norm(core.target_position[done] - state[done][:, st.POS], axis=1)
         if "waypoints_reached" in info:
             outcome["waypoints_reached"][done] = info["waypoints_reached"][done]
             outcome["completion_time"][done] = info["completion_time"][done]
 
     controller.reset(n, core.dt)
-    fly_once(env, act, seed=seeds, options=options, on_step=record)
+    outcome["steps"] = fly_once(env, act, seed=seeds, options=options, on_step=record)
     positions, eulers, speeds, errors, true_errors = (np.stack(a) if a else None for a in (positions, eulers, speeds, errors, true_errors))
     rows, trajectories = [], []
     dt = core.dt
