@@ -122,8 +122,8 @@ class AdaptiveConfig:
     integral: bool = False
     """Train with the position integral in the policy's loop (:mod:`quadrl.policy.integral`): the
     actor reads the error shifted by the integral, in training as in flight, so it can learn to
-    fly with the integrator instead of meeting it only at test time. False: as the paper's
-    policies, the integral is added in flight only."""
+    fly with the integrator instead of meeting it only at test time. False [chosen: as the
+    paper's policies, the integral is added in flight only; not yet measured with it on]."""
 
     def __post_init__(self):
         check_history(self.history)
