@@ -10,6 +10,8 @@ from quadrl.envs.core import CoreConfig
 from quadrl.envs.gym_envs import QuadrotorVectorEnv
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import HistoryWindow, input_width
+from quadrl.policy.inputs import ActorInputs
+from quadrl.policy.integral import PositionIntegral
 from quadrl.rl.adaptive import (
     PRIVILEGED_WIDTH,
     AdaptiveConfig,
@@ -47,6 +49,28 @@ def test_window_layout_newest_first():
     np.testing.assert_array_equal(rows[:, 52:56], 0.5)  # a_(t-2)
     w.reset([1], second[1:])
     assert (w.inputs(second)[1, 48:60] == 0.0).all() and (w.inputs(second)[0, 48:52] == -1.0).all()
+
+
+def test_actor_inputs_shift_then_fill_then_push():
+    """What the controller and the test flights feed the actor: the observation shifted by its
+    integral, the window filled with that shifted observation on the first step, and the window's
+    next entry the shifted observation and the action taken on it."""
+    rng = np.random.default_rng(3)
+    obs = [rng.uniform(-0.1, 0.1, (3, 12)) for _ in range(3)]
+    inputs = ActorInputs(3, 1 / 40, history=2, integral=True)
+    integral, window = PositionIntegral(3, 1 / 40), HistoryWindow(3, 2, 1 / 40)
+    for t, o in enumerate(obs):
+        seen = integral.shift(o)
+        if t == 0:
+            window.reset(np.arange(3), seen)
+        np.testing.assert_array_equal(inputs.rows(o), window.inputs(seen))
+        action = np.full((3, 4), 0.3 * t - 0.4)
+        inputs.acted(action)
+        window.push(seen, action)
+    assert not np.array_equal(seen[:, 0:3], np.float32(obs[-1][:, 0:3]))  # the integral did shift e
+    plain = ActorInputs(3, 1 / 40, history=None, integral=False)
+    assert plain.rows(obs[0]) is obs[0]  # the paper's policy reads the observation as it is
+    plain.acted(np.zeros((3, 4)))
 
 
 @pytest.mark.parametrize("bad", [-1, 65, 2.5, True, "8", None])

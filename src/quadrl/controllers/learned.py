@@ -25,7 +25,7 @@ from quadrl.controllers.pose_pid import VelocityPID
 from quadrl.controllers.velocity_commands import velocity_to_motors
 from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
-from quadrl.policy.history import HistoryWindow
+from quadrl.policy.inputs import ActorInputs
 from quadrl.policy.integral import PositionIntegral
 
 PAPER_LEARNED = ("fully-learned", "fixed", "cascade")
@@ -105,29 +105,25 @@ class LearnedController:
         self.history = int(self.metadata.get("history", 0)) if name == "adaptive" else None
         """The adaptive controller's window (control steps); None for the paper's controllers."""
         self.use_integral = bool(integral)
-        self.integral: PositionIntegral | None = None
-        self.window: HistoryWindow | None = None
+        self.inputs: ActorInputs | None = None
         self.n: int | None = None
+
+    @property
+    def integral(self) -> PositionIntegral | None:
+        """The position integral of the flights since :meth:`reset` (None without one); the
+        exports' parity checks compare their state with it."""
+        return None if self.inputs is None else self.inputs.integral
 
     def reset(self, n: int, dt: float) -> None:
         self.n = n
-        self.integral = PositionIntegral(n, dt) if self.use_integral else None
+        self.inputs = ActorInputs(n, dt, history=self.history, integral=self.use_integral)
         if self.pid is not None:
             self.pid.reset(n, dt)
-        self.window = HistoryWindow(n, self.history, dt) if self.history is not None else None
-        self._fresh = True
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         obs = check_observations(obs, self.n, self.name)
-        seen = obs if self.integral is None else self.integral.shift(obs)
-        if self.window is None:
-            action = blocked_deterministic(self.actor, seen)
-        else:
-            if self._fresh:  # the first step of these flights: the window holds what is seen now
-                self.window.reset(np.arange(self.n), seen)
-                self._fresh = False
-            action = blocked_deterministic(self.actor, self.window.inputs(seen))
-            self.window.push(seen, action)
+        action = blocked_deterministic(self.actor, self.inputs.rows(obs))
+        self.inputs.acted(action)
         if self.pid is None:
             return action
         return velocity_to_motors(self.pid, obs, action, targets)

@@ -2,7 +2,8 @@
 observations and actions before it, and the control period.
 
 The same :class:`HistoryWindow` builds the input in training (:mod:`quadrl.rl.adaptive`) and in
-flight (:class:`quadrl.controllers.adaptive.AdaptiveController`), so the two cannot drift apart.
+flight (:class:`quadrl.policy.inputs.ActorInputs`, which
+:class:`quadrl.controllers.learned.LearnedController` flies), so the two cannot drift apart.
 
 Layout of one row (float32), for ``K = history`` steps:
 

@@ -202,23 +202,16 @@ def score_adaptive(agent: SAC, history: int, seed: int, n: int = TEST_VEHICLES, 
     position integral, where it trains with it): the waypoint experiment on the paper's vehicles
     (40 Hz; ``test_*``) and on the agile ones (100 Hz; ``agile_test_*``)."""
     from quadrl.envs.gym_envs import make_vector_env
-    from quadrl.policy.history import HistoryWindow
-    from quadrl.policy.integral import PositionIntegral
+    from quadrl.policy.inputs import ActorInputs
 
     out = {}
     for prefix, vehicles in (("test", None), ("agile_test", "agile-waypoint")):
         env = make_vector_env("waypoint", n, mode="experiment", vehicles=vehicles, autoreset=False)
-        window = HistoryWindow(n, history, env.core.dt)
-        integrator = PositionIntegral(n, env.core.dt) if integral else None
-        fresh = [True]
+        inputs = ActorInputs(n, env.core.dt, history=history, integral=integral)
 
-        def act(obs):
-            seen = obs if integrator is None else integrator.shift(np.asarray(obs, dtype=np.float64))
-            if fresh[0]:  # the first step: the window holds the first observation
-                window.reset(np.arange(n), seen)
-                fresh[0] = False
-            action = agent.act(window.inputs(seen), deterministic=True)
-            window.push(seen, action)
+        def act(obs, inputs=inputs):
+            action = agent.act(inputs.rows(obs), deterministic=True)
+            inputs.acted(action)
             return action
 
         out.update(_scores(_test_flights(env, act, n, seed, gamma), prefix))
