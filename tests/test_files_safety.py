@@ -3,6 +3,7 @@ policies (safetensors; legacy ``.pt`` only through ``torch.load(weights_only=Tru
 and tuning checkpoints (a SHA-256 verified before parsing; the tuner resumes by replaying
 pycma), and the job files ``reproduce --resume`` would reuse."""
 
+import csv
 import io
 import json
 import os
@@ -317,6 +318,11 @@ def test_ship_copies_the_checked_policy(finished_run, tmp_path, monkeypatch):
     provenance = json.loads(target.with_suffix(".json").read_text())
     assert provenance["controller"] == "fully-learned" and provenance["seed"] == 4 and provenance["episodes"] >= 12
     assert target.with_suffix(".metrics.csv").exists() and target.with_suffix(".runs.csv").exists()
+    # runs whose curves were kept apart from their policies: --curves names their folders
+    export.ship(finished_run, "fully-learned", command="x", curves=[finished_run, finished_run])
+    with open(target.with_suffix(".runs.csv"), newline="") as f:
+        runs = [row["run"] for row in csv.DictReader(f)]
+    assert sorted(set(runs)) == ["0", "1"] and runs.count("0") == runs.count("1") > 0
     with pytest.raises(ValueError) as err:
         export.ship(finished_run, "cascade", command="x")
     _one_line(err, "'fully-learned' policy, not a 'cascade' one")

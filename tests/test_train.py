@@ -1,6 +1,7 @@
 """The SAC trainer: it learns, it resumes exactly, its checkpoints survive interruption, and
 several runs (local processes or Ray) end in a selection."""
 
+import json
 import os
 import signal
 import subprocess
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 from quadrl.rl.sac import SACConfig
-from quadrl.rl.train import TrainConfig, load_checkpoint, score_policy, train
+from quadrl.rl.train import POLICY, TrainConfig, load_checkpoint, score_policy, train
 
 TINY = SACConfig(preset="test", episodes=12, num_envs=4, hidden=(32, 32), buffer_size=20_000, initial_random_steps=200,
                  batch_size=64, gradient_steps_per_episode=8, actor_lr=3e-4)
@@ -123,6 +124,27 @@ def test_two_runs_and_selection(tmp_path, backend):
     summary = select_best("fully-learned", policies, tests=3, out=tmp_path)
     assert summary["selected"] in (0, 1) and len(summary["selection_success_rate"]) == 2
     assert (tmp_path / "selection.json").exists()
+
+
+def test_selection_among_policies_of_several_trainings(tmp_path, capsys):
+    """``python -m quadrl.pipeline.selection``: the same rule over policies from separate
+    trainings (runs added later under other seeds), the same summary as the function's."""
+    from quadrl.pipeline import selection
+
+    policies = []
+    for seed in (5, 9):
+        train(TrainConfig("fully-learned", replace(TINY, episodes=4), seed=seed, test_every=100, checkpoint_every=100),
+              tmp_path / f"seed-{seed}", progress=False)
+        policies.append(str(tmp_path / f"seed-{seed}" / POLICY))
+    selection.main(["fully-learned", *policies, "--out", str(tmp_path / "chosen")])
+    printed = capsys.readouterr().out
+    summary = json.loads((tmp_path / "chosen" / "selection.json").read_text())
+    again = selection.select_best("fully-learned", policies)
+    for key in ("selection_success_rate", "selected", "selected_policy", "report_success_rate"):
+        assert summary[key] == again[key], key
+    assert summary["policies"] == policies and f"{summary['selected']}: " in printed and "selected" in printed
+    with pytest.raises(SystemExit):
+        selection.main(["lqr", *policies, "--out", str(tmp_path)])
 
 
 def test_bad_train_inputs(tmp_path):

@@ -1,10 +1,14 @@
 """The paper's selection among independent training runs (:func:`quadrl.rl.runs.run_all`): the
 run with the best payload-course success on a selection set of vehicles, reported on a separate
-set [paper 5, SPEC 7].
+set [paper 5, SPEC 7]. ``quadrl train --runs N`` selects among its own runs; this module's command
+selects among policies of several trainings (runs added later under other seeds, for example):
+
+    .venv/bin/python -m quadrl.pipeline.selection CONTROLLER POLICY [POLICY ...] --out DIR
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from quadrl.controllers.learned import LearnedController
@@ -44,3 +48,21 @@ def select_best(controller: str, policies: list[str], *, tests: int = 100, out: 
     if out is not None:
         write_json(Path(out) / "selection.json", summary)
     return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    from quadrl.controllers.learned import LEARNED
+
+    parser = argparse.ArgumentParser(description="the paper's selection among trained policies (writes DIR/selection.json)")
+    parser.add_argument("controller", choices=LEARNED)
+    parser.add_argument("policies", nargs="+", help="policy files, in the order their runs are numbered")
+    parser.add_argument("--out", required=True, help="folder for selection.json")
+    args = parser.parse_args(argv)
+    summary = select_best(args.controller, args.policies, out=args.out)
+    for k, (path, rate) in enumerate(zip(args.policies, summary["selection_success_rate"])):
+        print(f"{k}: {rate:.1%}  {path}{'  selected' if k == summary['selected'] else ''}")
+    print(f"report set: {summary['report_success_rate']:.1%}; wrote {Path(args.out) / 'selection.json'}")
+
+
+if __name__ == "__main__":
+    main()

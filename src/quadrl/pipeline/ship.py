@@ -5,7 +5,10 @@ first) and write ``NAME.json`` beside it with the run's provenance
 selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training curve and
 ``NAME.runs.csv`` those of every run it was selected from.
 
-    .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
+    .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON] [--curves DIR ...]
+
+``--curves`` names the run folders whose ``metrics.csv`` make ``NAME.runs.csv`` when they are not
+the selection's policies' folders (a run whose curve was kept but whose policy was not).
 """
 
 from __future__ import annotations
@@ -23,7 +26,8 @@ from quadrl.policy.file import load_policy
 from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
 
 
-def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None) -> Path:
+def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None,
+         curves: list[str | Path] | None = None) -> Path:
     run_dir = Path(run_dir)
     policy = run_dir / POLICY
     if not policy.exists():
@@ -46,7 +50,9 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
         meta["adaptive"] = config.adaptive.to_dict()
     write_json(target.with_suffix(".json"), meta)
     shutil.copyfile(run_dir / "metrics.csv", target.with_suffix(".metrics.csv"))
-    write_csv(target.with_suffix(".runs.csv"), runs_metrics([run_dir] if selection is None else [Path(p).parent for p in selection["policies"]]))
+    if curves is None:
+        curves = [run_dir] if selection is None else [Path(p).parent for p in selection["policies"]]
+    write_csv(target.with_suffix(".runs.csv"), runs_metrics([Path(c) for c in curves]))
     return target
 
 
@@ -66,9 +72,11 @@ def main() -> None:
     parser.add_argument("name", choices=LEARNED)
     parser.add_argument("--command", required=True, help="the command that trained it")
     parser.add_argument("--selection", default=None, help="selection.json of a multi-run training (RUN_DIR: the selected run)")
+    parser.add_argument("--curves", nargs="+", default=None, help="run folders whose metrics.csv make NAME.runs.csv "
+                        "(default: the selection's policies' folders)")
     args = parser.parse_args()
     selection = json.loads(Path(args.selection).read_text()) if args.selection else None
-    print(ship(args.run_dir, args.name, args.command, selection))
+    print(ship(args.run_dir, args.name, args.command, selection, args.curves))
 
 
 if __name__ == "__main__":
