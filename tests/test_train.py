@@ -145,6 +145,11 @@ def test_selection_among_policies_of_several_trainings(tmp_path, capsys):
     assert summary["policies"] == policies and f"{summary['selected']}: " in printed and "selected" in printed
     with pytest.raises(SystemExit):
         selection.main(["lqr", *policies, "--out", str(tmp_path)])
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        selection.main(["fully-learned", policies[0], str(tmp_path / "missing.safetensors"), "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert err.startswith("selection: policy file") and "missing.safetensors does not exist" in err and err.count("\n") == 1
 
 
 def test_bad_train_inputs(tmp_path):

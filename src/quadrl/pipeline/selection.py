@@ -58,7 +58,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("policies", nargs="+", help="policy files, in the order their runs are numbered")
     parser.add_argument("--out", required=True, help="folder for selection.json")
     args = parser.parse_args(argv)
-    summary = select_best(args.controller, args.policies, out=args.out)
+    try:
+        summary = select_best(args.controller, args.policies, out=args.out)
+    except ValueError as err:  # a missing, empty or foreign policy file: its one line
+        parser.exit(2, f"selection: {err}\n")
     for k, (path, rate) in enumerate(zip(args.policies, summary["selection_success_rate"])):
         print(f"{k}: {rate:.1%}  {path}{'  selected' if k == summary['selected'] else ''}")
     print(f"report set: {summary['report_success_rate']:.1%}; wrote {Path(args.out) / 'selection.json'}")

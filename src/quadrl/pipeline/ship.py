@@ -75,8 +75,11 @@ def main() -> None:
     parser.add_argument("--curves", nargs="+", default=None, help="run folders whose metrics.csv make NAME.runs.csv "
                         "(default: the selection's policies' folders)")
     args = parser.parse_args()
-    selection = json.loads(Path(args.selection).read_text()) if args.selection else None
-    print(ship(args.run_dir, args.name, args.command, selection, args.curves))
+    try:
+        selection = json.loads(Path(args.selection).read_text()) if args.selection else None
+        print(ship(args.run_dir, args.name, args.command, selection, args.curves))
+    except (ValueError, OSError) as err:  # an unfinished run, a foreign policy, a missing file: one line
+        parser.exit(2, f"ship: {err}\n")
 
 
 if __name__ == "__main__":
