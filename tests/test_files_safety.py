@@ -318,11 +318,13 @@ def test_ship_copies_the_checked_policy(finished_run, tmp_path, monkeypatch):
     provenance = json.loads(target.with_suffix(".json").read_text())
     assert provenance["controller"] == "fully-learned" and provenance["seed"] == 4 and provenance["episodes"] >= 12
     assert target.with_suffix(".metrics.csv").exists() and target.with_suffix(".runs.csv").exists()
-    # runs whose curves were kept apart from their policies: --curves names their folders
-    export.ship(finished_run, "fully-learned", command="x", curves=[finished_run, finished_run])
+    # a selection that lists its run folders (one of them without its policy): their curves
+    selection = {"policies": [str(finished_run / POLICY), None], "runs": [str(finished_run), str(finished_run)]}
+    export.ship(finished_run, "fully-learned", command="x", selection=selection)
     with open(target.with_suffix(".runs.csv"), newline="") as f:
         runs = [row["run"] for row in csv.DictReader(f)]
     assert sorted(set(runs)) == ["0", "1"] and runs.count("0") == runs.count("1") > 0
+    assert json.loads(target.with_suffix(".json").read_text())["runs"] == 2
     with pytest.raises(ValueError) as err:
         export.ship(finished_run, "cascade", command="x")
     _one_line(err, "'fully-learned' policy, not a 'cascade' one")

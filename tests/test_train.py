@@ -3,11 +3,13 @@ several runs (local processes or Ray) end in a selection."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,30 +128,37 @@ def test_two_runs_and_selection(tmp_path, backend):
     assert (tmp_path / "selection.json").exists()
 
 
-def test_selection_among_policies_of_several_trainings(tmp_path, capsys):
-    """``python -m quadrl.pipeline.selection``: the same rule over policies from separate
-    trainings (runs added later under other seeds), the same summary as the function's."""
+def test_selection_among_runs_of_several_trainings(tmp_path, capsys):
+    """``python -m quadrl.pipeline.selection``: the same rule over run folders of separate
+    trainings (runs added later under other seeds); a run whose policy was not kept keeps its
+    number and its curve, with no score, and is never selected."""
     from quadrl.pipeline import selection
 
-    policies = []
+    runs = []
     for seed in (5, 9):
-        train(TrainConfig("fully-learned", replace(TINY, episodes=4), seed=seed, test_every=100, checkpoint_every=100),
+        train(TrainConfig("fully-learned", replace(TINY, episodes=4), seed=seed, test_every=2, checkpoint_every=100),
               tmp_path / f"seed-{seed}", progress=False)
-        policies.append(str(tmp_path / f"seed-{seed}" / POLICY))
-    selection.main(["fully-learned", *policies, "--out", str(tmp_path / "chosen")])
+        runs.append(str(tmp_path / f"seed-{seed}"))
+    kept_curve = tmp_path / "curve-only"
+    kept_curve.mkdir()
+    shutil.copyfile(tmp_path / "seed-5" / "metrics.csv", kept_curve / "metrics.csv")
+    runs.insert(1, str(kept_curve))
+    selection.main(["fully-learned", *runs, "--out", str(tmp_path / "chosen")])
     printed = capsys.readouterr().out
     summary = json.loads((tmp_path / "chosen" / "selection.json").read_text())
-    again = selection.select_best("fully-learned", policies)
-    for key in ("selection_success_rate", "selected", "selected_policy", "report_success_rate"):
-        assert summary[key] == again[key], key
-    assert summary["policies"] == policies and f"{summary['selected']}: " in printed and "selected" in printed
+    assert summary["runs"] == runs and summary["policies"][1] is None and summary["selection_success_rate"][1] is None
+    assert summary["selected"] in (0, 2) and "1: no policy" in printed and f"{summary['selected']}: " in printed
+    again = selection.select_best("fully-learned", [str(Path(r) / POLICY) for r in runs[::2]])
+    assert summary["selection_success_rate"][::2] == again["selection_success_rate"]
+    assert summary["report_success_rate"] == again["report_success_rate"]
+    for bad, message in (([str(tmp_path / "nothing")], "has no metrics.csv: not a training run"),
+                         ([str(kept_curve)], "no run has a policy to fly")):
+        with pytest.raises(SystemExit):
+            selection.main(["fully-learned", *bad, "--out", str(tmp_path)])
+        err = capsys.readouterr().err
+        assert err.startswith("selection: ") and message in err and err.count("\n") == 1, err
     with pytest.raises(SystemExit):
-        selection.main(["lqr", *policies, "--out", str(tmp_path)])
-    capsys.readouterr()
-    with pytest.raises(SystemExit):
-        selection.main(["fully-learned", policies[0], str(tmp_path / "missing.safetensors"), "--out", str(tmp_path)])
-    err = capsys.readouterr().err
-    assert err.startswith("selection: policy file") and "missing.safetensors does not exist" in err and err.count("\n") == 1
+        selection.main(["lqr", *runs, "--out", str(tmp_path)])
 
 
 def test_bad_train_inputs(tmp_path):
@@ -175,6 +184,7 @@ def test_selection_rule_breaks_ties_by_completion_time():
     from quadrl.pipeline.selection import best_run
 
     assert best_run([0.76, 0.96, 0.96, 0.93], [8.0, 11.6, 8.2, 7.0]) == 2  # the tie goes to the faster course
+    assert best_run([None, 0.5, 0.4], [float("inf"), 9.0, 8.0]) == 1  # a run without its policy is never chosen
     assert best_run([0.5, 0.5], [9.0, 9.0]) == 0  # a full tie: the first run
     assert best_run([0.0, 0.0], [float("inf"), float("inf")]) == 0
     assert best_run([0.9, 0.95], [7.0, 12.0]) == 1  # success first: time only breaks ties

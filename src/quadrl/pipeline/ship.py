@@ -5,10 +5,10 @@ first) and write ``NAME.json`` beside it with the run's provenance
 selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training curve and
 ``NAME.runs.csv`` those of every run it was selected from.
 
-    .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON] [--curves DIR ...]
+    .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
 
-``--curves`` names the run folders whose ``metrics.csv`` make ``NAME.runs.csv`` when they are not
-the selection's policies' folders (a run whose curve was kept but whose policy was not).
+The curves come from the selection's ``runs`` folders where it lists them
+(``python -m quadrl.pipeline.selection``), else from its policies' folders.
 """
 
 from __future__ import annotations
@@ -26,8 +26,7 @@ from quadrl.policy.file import load_policy
 from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
 
 
-def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None,
-         curves: list[str | Path] | None = None) -> Path:
+def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None) -> Path:
     run_dir = Path(run_dir)
     policy = run_dir / POLICY
     if not policy.exists():
@@ -43,17 +42,23 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
         "controller": saved["controller"], "preset": saved["preset"], "sac": asdict(config.sac), "seed": saved["seed"],
         "episodes": state.episodes, "env_steps": state.env_steps, "gradient_steps": state.gradient_steps,
         "wall_time_s": state.wall_time_s, "commit": git_commit(), "command": command,
-        "runs": 1 if selection is None else len(selection["policies"]), "selection": selection,
+        "runs": len(_run_dirs(run_dir, selection)), "selection": selection,
         "last_test_point": curve[-1] if curve else None,
     }
     if config.adaptive is not None:  # its window and its training distribution, as trained
         meta["adaptive"] = config.adaptive.to_dict()
     write_json(target.with_suffix(".json"), meta)
     shutil.copyfile(run_dir / "metrics.csv", target.with_suffix(".metrics.csv"))
-    if curves is None:
-        curves = [run_dir] if selection is None else [Path(p).parent for p in selection["policies"]]
-    write_csv(target.with_suffix(".runs.csv"), runs_metrics([Path(c) for c in curves]))
+    write_csv(target.with_suffix(".runs.csv"), runs_metrics(_run_dirs(run_dir, selection)))
     return target
+
+
+def _run_dirs(run_dir: Path, selection: dict | None) -> list[Path]:
+    """The runs the shipped one was selected from: the selection's ``runs`` where it lists them
+    (runs whose policy was not kept among them), else its policies' folders."""
+    if selection is None:
+        return [run_dir]
+    return [Path(r) for r in selection.get("runs") or [Path(p).parent for p in selection["policies"]]]
 
 
 def runs_metrics(run_dirs: list[Path]) -> list[dict]:
@@ -72,12 +77,10 @@ def main() -> None:
     parser.add_argument("name", choices=LEARNED)
     parser.add_argument("--command", required=True, help="the command that trained it")
     parser.add_argument("--selection", default=None, help="selection.json of a multi-run training (RUN_DIR: the selected run)")
-    parser.add_argument("--curves", nargs="+", default=None, help="run folders whose metrics.csv make NAME.runs.csv "
-                        "(default: the selection's policies' folders)")
     args = parser.parse_args()
     try:
         selection = json.loads(Path(args.selection).read_text()) if args.selection else None
-        print(ship(args.run_dir, args.name, args.command, selection, args.curves))
+        print(ship(args.run_dir, args.name, args.command, selection))
     except (ValueError, OSError) as err:  # an unfinished run, a foreign policy, a missing file: one line
         parser.exit(2, f"ship: {err}\n")
 

@@ -276,7 +276,7 @@ def _training_run_rows(config: ReproduceConfig, curves: dict) -> list[dict]:
                 "controller": LABELS[name], "run": str(number), "episodes": last.get("episode", "-"),
                 "test success": num("test_success", 2), "test return": num("test_return", 1),
                 "test final error (m)": num("test_error", 3),
-                "selection success rate": f"{rates[number]:.0%}" if number < len(rates) else "-",
+                "selection success rate": f"{rates[number]:.0%}" if number < len(rates) and rates[number] is not None else "-",
                 "selected": "yes" if selection.get("selected") == number else "",
             })
     return rows
