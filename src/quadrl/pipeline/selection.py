@@ -24,6 +24,11 @@ SELECTION_SEED = 7_000
 """Seed of the selection set of payload-course vehicles [chosen]."""
 REPORT_SEED = 8_000
 """Seed of the separate set the selected run is reported on [chosen]."""
+SELECTION_INTEGRAL = False
+"""Whether the runs fly the selection and report sets with the position integral [chosen: no.
+The paper's selection picks among the networks as the paper flies them; the integral is ours and
+is added in flight (README, deviation 20). Every shipped policy was selected so, and the scores
+of earlier rounds stay comparable with new runs'.]"""
 
 
 def best_run(success_rates: list[float | None], completion_times: list[float]) -> int:
@@ -49,15 +54,15 @@ def select_best(controller: str, policies: list[str | None], *, tests: int = 100
             scores.append(None)
             times.append(float("inf"))
             continue
-        result = evaluate(LearnedController(controller, path), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=SELECTION_SEED), progress=False)
+        result = evaluate(LearnedController(controller, path, integral=SELECTION_INTEGRAL), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=SELECTION_SEED), progress=False)
         scores.append(result.summary["success_rate"])
         completion = result.summary["completion_time_mean"]
         times.append(completion if completion == completion else float("inf"))  # NaN: no success at all
     best = best_run(scores, times)
-    report = evaluate(LearnedController(controller, policies[best]), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=REPORT_SEED), progress=False)
+    report = evaluate(LearnedController(controller, policies[best], integral=SELECTION_INTEGRAL), EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=REPORT_SEED), progress=False)
     summary = {
         "controller": controller, "policies": policies, "selection_success_rate": scores,
-        "selection_completion_time": times, "selected": best,
+        "selection_completion_time": times, "selected": best, "integral": SELECTION_INTEGRAL,
         "selected_policy": policies[best], "selection_seed": SELECTION_SEED, "report_seed": REPORT_SEED,
         "report_success_rate": report.summary["success_rate"], "report": report.summary,
     }
