@@ -331,6 +331,33 @@ def test_ship_copies_the_checked_policy(finished_run, tmp_path, monkeypatch):
     assert not (tmp_path / "cascade.safetensors").exists()
 
 
+def test_reselect_keeps_the_shipped_policy_and_records_the_new_runs(finished_run, tmp_path, monkeypatch):
+    """Runs added later chose the shipped policy again: the policy and its training provenance
+    stay, the selection and every run's curve are the new ones; another choice is refused."""
+    from quadrl.pipeline import ship as export
+
+    monkeypatch.setattr(export, "shipped_policy_path", lambda name: tmp_path / f"{name}.safetensors")
+    target = export.ship(finished_run, "fully-learned", command="quadrl train --controller fully-learned --runs 1")
+    before = json.loads(target.with_suffix(".json").read_text())
+    selection = {"controller": "fully-learned", "policies": [None, str(finished_run / POLICY)], "selected": 1,
+                 "selected_policy": str(finished_run / POLICY), "runs": [str(finished_run), str(finished_run)]}
+    export.reselect("fully-learned", selection, "python -m quadrl.pipeline.selection fully-learned A B --out S")
+    after = json.loads(target.with_suffix(".json").read_text())
+    assert target.read_bytes() == (finished_run / POLICY).read_bytes()
+    assert after["runs"] == 2 and after["selection"] == selection and after["selection_command"].startswith("python -m")
+    assert {k: v for k, v in after.items() if k not in ("runs", "selection", "selection_command")} == \
+        {k: v for k, v in before.items() if k not in ("runs", "selection")}
+    with open(target.with_suffix(".runs.csv"), newline="") as f:
+        assert sorted({row["run"] for row in csv.DictReader(f)}) == ["0", "1"]
+    other = tmp_path / "other.safetensors"
+    other.write_bytes(b"not the shipped one")
+    for bad, message in (({**selection, "selected_policy": str(other)}, "not the shipped 'fully-learned' policy"),
+                         ({**selection, "controller": "cascade"}, "of 'cascade' runs, not 'fully-learned' ones")):
+        with pytest.raises(ValueError) as err:
+            export.reselect("fully-learned", bad, "x")
+        _one_line(err, message)
+
+
 def test_read_checked_refuses_another_kind(tmp_path):
     atomic_write_checked(tmp_path / "x", "tune-checkpoint", b"{}")
     with pytest.raises(ValueError) as err:

@@ -6,6 +6,7 @@ selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training c
 ``NAME.runs.csv`` those of every run it was selected from.
 
     .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
+    .venv/bin/python -m quadrl.pipeline.ship NAME --reselect --selection SELECTION_JSON --command "..."
 
 The curves come from the selection's ``runs`` folders where it lists them
 (``python -m quadrl.pipeline.selection``), else from its policies' folders.
@@ -53,6 +54,29 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     return target
 
 
+def reselect(name: str, selection: dict, command: str) -> Path:
+    """Record a new selection for a shipped policy that it chose again (runs added later, under
+    other seeds): the policy file and its training provenance stay as they are; the selection,
+    the run count, the ``selection_command`` and ``NAME.runs.csv`` become the new ones. A
+    selection that chose another policy is refused: ship that run with :func:`ship`."""
+    target = shipped_policy_path(name)
+    chosen = Path(selection["selected_policy"])
+    if not target.exists():
+        raise ValueError(f"no {name!r} policy is shipped to keep: ship a run with `python -m quadrl.pipeline.ship RUN_DIR {name} ...`")
+    if not chosen.exists() or chosen.read_bytes() != target.read_bytes():
+        raise ValueError(f"the selection chose {chosen}, not the shipped {name!r} policy: ship that run with "
+                         f"`python -m quadrl.pipeline.ship RUN_DIR {name} --selection ...`")
+    if selection.get("controller") != name:
+        raise ValueError(f"the selection is of {selection.get('controller')!r} runs, not {name!r} ones")
+    provenance = target.with_suffix(".json")
+    meta = json.loads(provenance.read_text())
+    runs = _run_dirs(chosen.parent, selection)
+    meta.update({"runs": len(runs), "selection": selection, "selection_command": command})
+    write_json(provenance, meta)
+    write_csv(target.with_suffix(".runs.csv"), runs_metrics(runs))
+    return target
+
+
 def _run_dirs(run_dir: Path, selection: dict | None) -> list[Path]:
     """The runs the shipped one was selected from: the selection's ``runs`` where it lists them
     (runs whose policy was not kept among them), else its policies' folders."""
@@ -73,14 +97,22 @@ def runs_metrics(run_dirs: list[Path]) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description="ship a trained run as a named controller")
-    parser.add_argument("run_dir")
+    parser.add_argument("run_dir", nargs="?", help="the run to ship (not with --reselect)")
     parser.add_argument("name", choices=LEARNED)
-    parser.add_argument("--command", required=True, help="the command that trained it")
+    parser.add_argument("--command", required=True, help="the command that trained it (with --reselect: the commands "
+                        "that made the runs and selected among them)")
+    parser.add_argument("--reselect", action="store_true", help="the selection chose the shipped policy again: keep it "
+                        "and record the new selection and every run's curve")
     parser.add_argument("--selection", default=None, help="selection.json of a multi-run training (RUN_DIR: the selected run)")
     args = parser.parse_args()
+    if args.reselect == (args.run_dir is not None) or (args.reselect and not args.selection):
+        parser.error("give RUN_DIR to ship a run, or --reselect with --selection (and no RUN_DIR)")
     try:
         selection = json.loads(Path(args.selection).read_text()) if args.selection else None
-        print(ship(args.run_dir, args.name, args.command, selection))
+        if args.reselect:
+            print(reselect(args.name, selection, args.command))
+        else:
+            print(ship(args.run_dir, args.name, args.command, selection))
     except (ValueError, OSError) as err:  # an unfinished run, a foreign policy, a missing file: one line
         parser.exit(2, f"ship: {err}\n")
 
