@@ -325,6 +325,9 @@ def test_ship_copies_the_checked_policy(finished_run, tmp_path, monkeypatch):
         runs = [row["run"] for row in csv.DictReader(f)]
     assert sorted(set(runs)) == ["0", "1"] and runs.count("0") == runs.count("1") > 0
     assert json.loads(target.with_suffix(".json").read_text())["runs"] == 2
+    # without the runs list (quadrl train --runs): the kept policies' folders, a None one skipped
+    export.ship(finished_run, "fully-learned", command="x", selection={"policies": [None, str(finished_run / POLICY)]})
+    assert json.loads(target.with_suffix(".json").read_text())["runs"] == 1
     with pytest.raises(ValueError) as err:
         export.ship(finished_run, "cascade", command="x")
     _one_line(err, "'fully-learned' policy, not a 'cascade' one")

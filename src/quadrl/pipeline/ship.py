@@ -82,7 +82,7 @@ def _run_dirs(run_dir: Path, selection: dict | None) -> list[Path]:
     (runs whose policy was not kept among them), else its policies' folders."""
     if selection is None:
         return [run_dir]
-    return [Path(r) for r in selection.get("runs") or [Path(p).parent for p in selection["policies"]]]
+    return [Path(r) for r in selection.get("runs") or [Path(p).parent for p in selection["policies"] if p is not None]]
 
 
 def runs_metrics(run_dirs: list[Path]) -> list[dict]:
