@@ -11,7 +11,7 @@ calls, each timed alone, of
   input built as the controller builds it.
 
     .venv/bin/python benchmarks/policy_step_cost.py [--calls 5000] [--controllers fully-learned adaptive]
-        [--adaptive-policy PATH]   (the adaptive controller's policy file while none ships)
+        [--adaptive-policy PATH]   (another adaptive policy file than the shipped one)
 
 The last line is ``adaptive_network_us_per_step: X``.
 """
@@ -54,7 +54,7 @@ def main() -> None:
         c.reset(1, 1 / 40)
         k = iter(range(10**9))
         controller_us = median_us(lambda: c.act(obs[next(k) % args.calls][None], targets), args.calls)
-        row = torch.from_numpy(c.window.inputs(obs[:1]) if c.window is not None else obs[:1])
+        row = torch.from_numpy(np.asarray(c.inputs.rows(obs[:1]), dtype=np.float32))  # the row the controller builds
         with torch.no_grad():
             network_us = median_us(lambda: c.actor.deterministic(row), args.calls)
         width = row.shape[1]

@@ -417,12 +417,28 @@ def test_every_batch_size_gives_the_same_bits_through_the_window(random_adaptive
             np.testing.assert_array_equal(got, ref[:n])
 
 
-def test_no_shipped_adaptive_policy_is_one_line():
+def test_the_shipped_adaptive_policy_records_what_it_was_trained_on():
+    import json
+
     from quadrl import controllers
     from quadrl.controllers.learned import shipped_policy_path
 
-    if shipped_policy_path("adaptive").exists():
-        pytest.skip("an adaptive policy ships")
+    path = shipped_policy_path("adaptive")
+    controller = controllers.load("adaptive")
+    provenance = json.loads(path.with_suffix(".json").read_text())
+    trained_on = AdaptiveConfig.from_dict(provenance["adaptive"])  # a valid config, as trained
+    assert controller.history == trained_on.history == controller.metadata["history"] >= 1
+    assert provenance["controller"] == "adaptive" and provenance["preset"] == "adaptive"
+    assert provenance["env_steps"] >= 1_000_000 and provenance["command"].startswith("quadrl train --controller adaptive")
+    with open(path.with_suffix(".metrics.csv")) as f:  # the shipped run's curve ends where the policy was written
+        assert int(f.read().splitlines()[-1].split(",")[1]) == provenance["env_steps"]
+
+
+def test_a_missing_adaptive_policy_file_is_one_line(monkeypatch, tmp_path):
+    from quadrl import controllers
+    from quadrl.controllers import learned
+
+    monkeypatch.setattr(learned, "shipped_policy_path", lambda name: tmp_path / f"{name}.safetensors")
     with pytest.raises(ValueError, match=r"no 'adaptive' policy is shipped yet: train one with `quadrl train --controller adaptive`"):
         controllers.load("adaptive")
 
@@ -484,3 +500,15 @@ def test_the_integral_setting_is_checked_and_recorded():
         AdaptiveConfig(integral="yes")
     config = AdaptiveConfig(integral=True)
     assert AdaptiveConfig.from_dict(config.to_dict()) == config and config.to_dict()["integral"] is True
+
+
+def test_the_step_cost_benchmark_runs_on_the_shipped_policies():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "policy_step_cost.py"
+    out = subprocess.run([sys.executable, str(script), "--calls", "3"], capture_output=True, text=True, timeout=120, check=True).stdout
+    lines = out.strip().splitlines()
+    assert lines[0].startswith("fully-learned  input  12") and lines[1].startswith("adaptive       input 141")
+    assert float(lines[-1].removeprefix("adaptive_network_us_per_step: ")) > 0

@@ -20,7 +20,7 @@ import torch
 from safetensors.torch import save_file
 
 from quadrl import controllers
-from quadrl.controllers.learned import PAPER_LEARNED, LearnedController, load_actor, shipped_policy_path
+from quadrl.controllers.learned import LEARNED, LearnedController, load_actor, shipped_policy_path
 from quadrl.io import atomic_write_checked, read_checked
 from quadrl.policy import file as policy_file
 from quadrl.policy.actor import Actor
@@ -48,7 +48,7 @@ class RunsCode:
 
 
 # ------------------------------------------------------------------------------- policies
-@pytest.mark.parametrize("name", PAPER_LEARNED)
+@pytest.mark.parametrize("name", LEARNED)
 def test_shipped_policies_are_safetensors_with_their_metadata(name):
     path = shipped_policy_path(name)
     assert path.suffix == ".safetensors" and path.exists()

@@ -30,7 +30,7 @@ from quadrl.report.figures import wilson_interval
 FIGURES = (
     "success-maps-waypoint.png", "success-maps-payload.png", "waypoint-position.png", "waypoint-attitude.png",
     "training-curves.png", "payload-heatmap-xy.png", "payload-heatmap-xz.png", "fixed-vs-randomized.png", "stress.png",
-    "tuning-curves.png",
+    "tuning-curves.png", "training-curves-adaptive.png",
 )
 
 
@@ -357,6 +357,12 @@ def test_figures_carry_the_band_labels_and_the_papers_result():
     warmup = figures.warmup_episode(curves["fully-learned"])
     assert warmup is not None and all(float(r["gradient_steps"]) == 0 for run in curves["fully-learned"] for r in run
                                       if float(r["episode"]) < warmup)
+    adaptive = read_training_runs(shipped_training_files("adaptive"))
+    fig = figures.adaptive_training_curves(adaptive)
+    assert all(ax.get_xlabel() == "transitions collected (millions)" for ax in fig.axes)
+    first = fig.axes[0].get_lines()
+    assert [line.get_label().split(" (")[0] for line in first] == ["paper's vehicles, 40 Hz", "agile vehicles, 100 Hz"]
+    assert first[0].get_xdata()[-1] == float(adaptive[0][-1]["env_steps"]) / 1e6
 
 
 def test_parallel_run_writes_the_serial_runs_files(tmp_path):

@@ -296,7 +296,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         retrain_config = RetrainConfig(preset=args.preset, runs=args.runs, tune_iterations=args.tune_iterations,
                                        episodes=args.episodes, backend=args.backend, seed=args.seed)
         print(f"--retrain: tuning both PIDs ({args.tune_iterations} CMA-ES iterations each) and training "
-              f"{args.runs} run(s) of each learned controller (preset {args.preset}) before the experiments. "
+              f"{args.runs} run(s) of each of the paper's learned controllers (preset {args.preset}) before the experiments "
+              "(the adaptive controller flies its shipped policy: train one with `quadrl train --controller adaptive`). "
               "With the defaults this takes hours (fast preset: about 15 min per run per core, so about 4 h "
               "on 2 cores, plus 30 min of tuning); every step resumes where it stopped if interrupted.", flush=True)
         meta = reproduce_with_retraining(config, retrain_config, args.out, progress=not args.quiet, command=command,
@@ -419,7 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
          help="hyperparameters (default: fast, and adaptive for the adaptive controller; paper = SPEC 7 exactly)")
     _arg(tr, "--episodes", type=int, default=None, check=count, help="episodes to train for, >= 1 (default: the preset's budget)")
     _arg(tr, "--env-steps", type=int, default=None, check=count,
-         help="transitions to train for instead, all vehicles together, >= 1 (default: the preset's budget; the adaptive preset's is 1500000)")
+         help="transitions to train for instead, all vehicles together, >= 1 (default: the preset's budget; the adaptive preset's is 3000000)")
     _arg(tr, "--runs", type=int, default=1, check=count,
          help="independent runs, >= 1 (default %(default)s); more than one selects the best on the payload course")
     _arg(tr, "--seed", type=int, default=0, check=seed,
@@ -456,7 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
          help="robustness section (SPEC 10): tests per controller, axis and level, 0 leaves it out (default %(default)s)")
     _arg(rp, "--map-tests", type=int, default=1000, check=count,
          help="tests per controller for each success-rate map, >= 1 (default %(default)s)")
-    _arg(rp, "--controllers", nargs="+", choices=names.REPORT_CONTROLLERS, default=None, help="a subset (default: all four)")
+    _arg(rp, "--controllers", nargs="+", choices=names.REPORT_CONTROLLERS, default=None, help="a subset (default: all five)")
     _arg(rp, "--resume", action="store_true",
          help="reuse the experiments an interrupted run finished (same protocol, policies and gains)")
     _arg(rp, "--retrain", action="store_true", help="re-tune the PIDs and re-train the learned controllers first (hours)")

@@ -27,7 +27,7 @@ PID_CONTROLLERS = ("pose-pid", "velocity-pid")
 LEARNED_CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
 """Controllers ``quadrl train`` trains (``quadrl.controllers.learned.LEARNED``)."""
 
-REPORT_CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
+REPORT_CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed", "adaptive")
 """What ``quadrl reproduce`` compares, in the paper's order (``quadrl.report.experiments.CONTROLLERS``)."""
 
 SAC_PRESETS = ("adaptive", "fast", "paper", "quick")

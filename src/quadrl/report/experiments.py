@@ -24,8 +24,9 @@ from quadrl.eval.protocol import EvaluationConfig, EvaluationResult, config_reco
 from quadrl.eval.trajectories import TRAJECTORY_KEYS, read_trajectories, write_trajectories
 from quadrl.io import write_csv, write_json
 
-CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed")
-"""In the paper's order; ``fixed`` is the benchmark trained on the fixed vehicle only."""
+CONTROLLERS = ("fully-learned", "cascade", "pose-pid", "fixed", "adaptive")
+"""The paper's in its order (``fixed`` is the benchmark trained on the fixed vehicle only), then
+ours beyond it: ``adaptive``, the history-based policy for both vehicle families."""
 
 LABELS = {"fully-learned": "fully learned", "cascade": "cascade", "pose-pid": "pose PID", "fixed": "fixed-vehicle SAC",
           "adaptive": "adaptive"}

@@ -140,6 +140,40 @@ def training_curves(curves: dict[str, list[list[dict]]]) -> Figure:
     return fig
 
 
+ADAPTIVE_TRAINING_METRICS = (("test_success", "test success", "share of the test flights"),
+                             ("test_discounted_return", "test discounted return", "discounted return (per 50 ms)"),
+                             ("test_error", "test final position error", "position error (m)"))
+"""The adaptive training's test points (``metrics.csv``), each for the paper's vehicles and,
+with the ``agile_`` prefix, the agile ones."""
+
+
+def adaptive_training_curves(runs: list[list[dict]]) -> Figure:
+    """The adaptive controller's test points against the transitions collected (its budget is
+    in transitions, its episodes are the three-leg training course's): the paper's test vehicles
+    and the agile ones apart, median and min-max band over the runs."""
+    fig = Figure(figsize=(12, 3.4), layout="constrained")
+    axes = fig.subplots(1, len(ADAPTIVE_TRAINING_METRICS), squeeze=False)[0]
+    runs = [r for r in runs if r]
+    length = min((len(r) for r in runs), default=0)
+    steps = np.array([float(row["env_steps"]) for row in runs[0][:length]]) / 1e6 if runs else np.zeros(0)
+    for prefix, family, colour in (("", "paper's vehicles, 40 Hz", "tab:purple"), ("agile_", "agile vehicles, 100 Hz", "tab:red")):
+        for ax, (key, label, ylabel) in zip(axes, ADAPTIVE_TRAINING_METRICS):
+            values = np.array([[float(row.get(prefix + key) or "nan") for row in run[:length]] for run in runs]).reshape(-1, length)
+            with warnings.catch_warnings():  # a test point with no survivor has no final error: NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                median = np.nanmedian(values, axis=0)
+                lo, hi = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
+            ax.plot(steps, median, color=colour, label=f"{family} ({len(runs)} run{'s' * (len(runs) > 1)})")
+            if len(runs) > 1:
+                ax.fill_between(steps, lo, hi, color=colour, alpha=0.2, lw=0)
+            ax.set(xlabel="transitions collected (millions)", ylabel=ylabel, title=label)
+            ax.grid(True, alpha=0.3)
+    axes[2].set_yscale("log")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center", ncols=2, fontsize=8)
+    fig.suptitle("Adaptive controller: test points of its training, on its training course")
+    return fig
+
+
 HEATMAP_EDGES = np.linspace(-BOX_HALF_WIDTH_M, BOX_HALF_WIDTH_M, 121)
 
 

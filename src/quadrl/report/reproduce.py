@@ -99,7 +99,7 @@ def tuning_logs(config: ReproduceConfig) -> dict[str, Path]:
 
 
 def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: Path,
-                 logs: dict[str, Path] | None = None) -> dict[str, tuple[str, str]]:
+                 logs: dict[str, Path] | None = None, adaptive_runs: list[list[dict]] | None = None) -> dict[str, tuple[str, str]]:
     """Draw every figure the data allows; returns ``key -> (file name, caption)``."""
     made = {}
     band = f"Symlog axis: linear within ±{figures.LINEAR_WITHIN:g} (dashed red lines), logarithmic outside."
@@ -117,6 +117,10 @@ def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: 
         made["training"] = (_save(figures.training_curves(curves), folder / "training-curves.png"),
                             "Training curves of the learned controllers (median over the runs, min-max band); the "
                             "dotted lines mark the last test point of the random warm-up.")
+    if adaptive_runs and any(adaptive_runs):
+        made["training-adaptive"] = (_save(figures.adaptive_training_curves(adaptive_runs), folder / "training-curves-adaptive.png"),
+                                     "Test points of the adaptive controller's training against the transitions collected, on "
+                                     "its own three-leg training course (16 test vehicles of each family, so each point is noisy).")
     if any(r.trajectories for (c, e), r in results.experiments.items() if e == "payload"):
         for plane in ("xy", "xz"):
             made[f"heatmap-{plane}"] = (_save(figures.payload_heatmaps(results, plane), folder / f"payload-heatmap-{plane}.png"),
@@ -315,7 +319,7 @@ def build_report(config: ReproduceConfig, results: Results, made: dict, meta: di
                          "a leg's 12.5 s running out) in every experiment.", tables.failure_rows(results)),
         document.Section("Fixed vehicle vs. domain randomization", _fixed_text(results), None, figs("fixed")),
         document.Section("Training", "Test points of the training runs of each learned controller. "
-                         + _warmup_text(config, curves or {}), None, figs("training")),
+                         + _warmup_text(config, curves or {}), None, figs("training", "training-adaptive")),
         document.Section("Training runs", "Each run's last test point; for the shipped policies the success rate "
                          "on the selection set, and which run was selected (the best) [paper 5].",
                          _training_run_rows(config, curves or {}) or None),
@@ -366,7 +370,9 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         # The paper's three share a preset and an episode axis; the adaptive controller's curve (by transitions, on its
         # own course) ships beside its policy (adaptive.metrics.csv).
         curves = {n: read_training_runs(shipped_training_files(n)) for n in PAPER_LEARNED if n in config.controllers and n not in config.policies}
-    made = make_figures(results, curves, out / "figures", tuning_logs(config))
+    adaptive_runs = (read_training_runs(shipped_training_files("adaptive"))
+                     if "adaptive" in config.controllers and "adaptive" not in config.policies else None)
+    made = make_figures(results, curves, out / "figures", tuning_logs(config), adaptive_runs)
     robust = None
     if config.stress_tests:
         from quadrl.report import robustness

@@ -114,11 +114,12 @@ PRESETS: dict[str, SACConfig] = {
 # for the checkpoint-to-checkpoint swings of payload success (75% at 453, 99% at 503).
 PRESETS["quick"] = replace(PRESETS["fast"], preset="quick", episodes=600)
 # [chosen] the adaptive controller's (quadrl.rl.adaptive): the fast preset's learner on 32 vehicles,
-# half of them agile, for 1.5e6 transitions (94 000 gradient steps); one gradient step per 16
+# half of them agile, for 3e6 transitions (187 000 gradient steps; at 1.5e6 neither window length
+# flew the paper's course, README "Adaptive controller"); one gradient step per 16
 # transitions (the fast preset's 64 per 1200-step episode is one per 19) instead of per episode: per
 # episode, its first, crash-short episodes got one update per transition and it had not learned to
 # stay up after 600 episodes (25 000 updates). A 6e5 buffer keeps its checkpoints under 1 GB.
-PRESETS["adaptive"] = replace(PRESETS["fast"], preset="adaptive", env_steps=1_500_000, num_envs=32, buffer_size=600_000,
+PRESETS["adaptive"] = replace(PRESETS["fast"], preset="adaptive", env_steps=3_000_000, num_envs=32, buffer_size=600_000,
                               gradient_steps_per_episode=0, gradient_steps_per_step=1 / 16)
 
 
