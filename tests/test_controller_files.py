@@ -181,7 +181,7 @@ def test_stress_refuses_an_option_without_exactly_one_controller(tmp_path, capsy
     path, _ = _policy(tmp_path / "mine.safetensors")
     out = tmp_path / "out"
     cases = [
-        ([], "--policy", str(path), "have 3: choose one with --controllers"),  # the default set: three learned
+        ([], "--policy", str(path), "have 4: choose one with --controllers"),  # the default set: four learned, adaptive among them
         (["--controllers", "pose-pid"], "--policy", str(path), "have 0"),
         (["--controllers", "fully-learned", "fixed"], "--policy", str(path), "have 2"),
         (["--controllers", "pose-pid", "cascade"], "--gains", "paper-pose", "have 2"),
