@@ -386,6 +386,31 @@ def test_the_curriculum_brings_the_effects_in():
     assert all(e.difficulty == 1.0 for e, _ in env.parts) and env.parts[0][0].core.severities()["noise"].std() > 0.02
 
 
+def test_the_survival_bonus_fades_after_the_curriculum_and_pays_the_rewards():
+    env = AdaptiveTrainingEnv(8, AdaptiveConfig(curriculum=0.5, survival_bonus=0.5, survival_bonus_final=0.1))
+    bonus = []
+    for fraction in (0.0, 0.5, 0.75, 1.0, 1.2):
+        env.set_progress(fraction)
+        bonus.append([e.survival_bonus for e, _ in env.parts])
+    np.testing.assert_allclose(bonus, [[0.5] * 2, [0.5] * 2, [0.3] * 2, [0.1] * 2, [0.1] * 2])
+    part = env.parts[0][0]
+    part.reset(seed=0)
+    hover = np.zeros((part.num_envs, 4))
+    part.step(hover)
+    _, reward, _, _, _ = part.step(hover)
+    m, scale = part.core.measurement, part.core.dt / 0.05
+    np.testing.assert_allclose(reward, (0.1 - (1.0 * m.error_norm + 0.1 * m.tilt_norm + 0.5 * m.yaw_error_abs)) * scale, rtol=1e-5)
+    kept = AdaptiveTrainingEnv(8, AdaptiveConfig(survival_bonus=0.5))  # no final value: the bonus stays
+    kept.set_progress(1.0)
+    assert all(e.survival_bonus == 0.5 for e, _ in kept.parts)
+
+
+@pytest.mark.parametrize("value", [-0.1, 11.0, float("nan"), True, "0.1"])
+def test_a_bad_final_survival_bonus_is_one_line(value):
+    with pytest.raises(ValueError, match=r"adaptive config: survival_bonus_final = .* must be null or a number in \[0, 10\]"):
+        AdaptiveConfig(survival_bonus_final=value)
+
+
 # ----------------------------------------------------------------------------- the controller
 @pytest.fixture(scope="module")
 def random_adaptive_policy(tmp_path_factory):

@@ -117,6 +117,12 @@ class AdaptiveConfig:
     """Reward per 50 ms of flight beside the paper's step penalty [chosen]: with the disturbances
     drawn here the first policies fly badly, and without a bonus crashing early (-80 once) was
     worth more to them than flying on (both trial runs without it collapsed to crashes)."""
+    survival_bonus_final: float | None = None
+    """The survival bonus at the end of the budget, or None to keep ``survival_bonus`` throughout
+    [chosen: None, as the shipped policy was trained]. Given, the bonus moves linearly from
+    ``survival_bonus`` at the curriculum's end to this value at the budget's end: the bonus keeps
+    the first policies flying, but 0.5 per 50 ms is 50 times the step penalty 1 cm from the
+    target, so the critics' values are large beside the differences precision makes."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
     integral: bool = False
@@ -133,6 +139,9 @@ class AdaptiveConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
+        final = self.survival_bonus_final
+        if final is not None and (isinstance(final, bool) or not isinstance(final, (int, float)) or not (math.isfinite(final) and 0.0 <= final <= 10.0)):
+            raise ValueError(f"adaptive config: survival_bonus_final = {final!r} must be null or a number in [0, 10]")
         if not isinstance(self.integral, (bool, np.bool_)):
             raise ValueError(f"adaptive config: integral = {self.integral!r} must be true or false")
         ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in self.ranges.items()}
@@ -228,6 +237,8 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         self.randomizer = np.random.default_rng(0)
         self.difficulty = 1.0
         """The curriculum's place, in [0, 1]: how much of each effect's probability is drawn."""
+        self.survival_bonus = config.survival_bonus
+        """The survival bonus per 50 ms now (``AdaptiveConfig.survival_bonus_final`` fades it)."""
 
     def seed_randomizer(self, seed: int) -> None:
         self.randomizer = np.random.default_rng([int(seed), 0x72616E64])
@@ -264,7 +275,7 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         # stays -80. A vehicle reset at this step (reward 0) gets nothing.
         flying = ~np.isin(self.core.failure, CRASH_CODES) & (self.core.steps > 0)
         scale = self.core.dt / DISCOUNT_PERIOD_S
-        reward = np.where(flying, (reward + self.adaptive.survival_bonus) * scale, reward)
+        reward = np.where(flying, (reward + self.survival_bonus) * scale, reward)
         return obs, reward, terminated, truncated, info
 
     @property
@@ -315,10 +326,14 @@ class AdaptiveTrainingEnv:
 
     def set_progress(self, fraction: float) -> None:
         """Where training is (share of its budget): sets the curriculum of every family."""
-        share = self.config.curriculum
-        difficulty = 1.0 if share == 0 else float(min(1.0, max(0.0, fraction) / share))
+        share, fraction = self.config.curriculum, float(min(1.0, max(0.0, fraction)))
+        difficulty = 1.0 if share == 0 else float(min(1.0, fraction / share))
+        bonus, final = self.config.survival_bonus, self.config.survival_bonus_final
+        if final is not None and fraction > share:  # past the curriculum the bonus fades linearly to its final value
+            bonus += (final - bonus) * (fraction - share) / (1.0 - share)
         for env, _ in self.parts:
             env.difficulty = difficulty
+            env.survival_bonus = bonus
 
     def reset(self, seed: int | None = None):
         rows = []
