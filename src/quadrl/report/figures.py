@@ -106,6 +106,14 @@ def warmup_episode(runs: list[list[dict]]) -> float | None:
     return float(np.median(ends)) if ends else None
 
 
+def _median_band(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Median, minimum and maximum over the runs (rows) of each test point, NaN ignored: a test
+    point with no survivor (before the first, or in a bad stretch) has no final error."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(values, axis=0), np.nanmin(values, axis=0), np.nanmax(values, axis=0)
+
+
 def training_curves(curves: dict[str, list[list[dict]]]) -> Figure:
     """Median and min-max band over the runs of each learned controller, per metric, against
     the episode count, with the end of the random warm-up marked. ``curves``: controller ->
@@ -121,11 +129,7 @@ def training_curves(curves: dict[str, list[list[dict]]]) -> Figure:
         episodes = np.array([float(r["episode"]) for r in runs[0][:length]])
         warmup = warmup_episode(runs)
         for ax, (key, label, ylabel) in zip(axes, TRAINING_METRICS):
-            values = np.array([[float(row[key]) for row in run[:length]] for run in runs])
-            with warnings.catch_warnings():  # test points before the first survivor have no error: NaN
-                warnings.simplefilter("ignore", RuntimeWarning)
-                median = np.nanmedian(values, axis=0)
-                lo, hi = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
+            median, lo, hi = _median_band(np.array([[float(row[key]) for row in run[:length]] for run in runs]))
             colour = colours.get(name, None)
             ax.plot(episodes, median, color=colour, label=f"{LABELS[name]} ({len(runs)} run{'s' * (len(runs) > 1)})")
             ax.fill_between(episodes, lo, hi, color=colour, alpha=0.2, lw=0)
@@ -159,10 +163,7 @@ def adaptive_training_curves(runs: list[list[dict]]) -> Figure:
     for prefix, family, colour in (("", "paper's vehicles, 40 Hz", "tab:purple"), ("agile_", "agile vehicles, 100 Hz", "tab:red")):
         for ax, (key, label, ylabel) in zip(axes, ADAPTIVE_TRAINING_METRICS):
             values = np.array([[float(row.get(prefix + key) or "nan") for row in run[:length]] for run in runs]).reshape(-1, length)
-            with warnings.catch_warnings():  # a test point with no survivor has no final error: NaN
-                warnings.simplefilter("ignore", RuntimeWarning)
-                median = np.nanmedian(values, axis=0)
-                lo, hi = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
+            median, lo, hi = _median_band(values)
             ax.plot(steps, median, color=colour, label=f"{family} ({len(runs)} run{'s' * (len(runs) > 1)})")
             if len(runs) > 1:
                 ax.fill_between(steps, lo, hi, color=colour, alpha=0.2, lw=0)
