@@ -1,5 +1,6 @@
-"""Per-step latency of the shipped fully-learned policy at batch 1: PyTorch, onnxruntime and the
-exported C, all on one thread, in one run (``--policy PATH``: another fully-learned policy file).
+"""Per-step latency of a shipped learned policy at batch 1 (fully-learned by default; ``--controller
+adaptive``: the adaptive one with its history window): PyTorch, onnxruntime and the exported C, all
+on one thread, in one run (``--policy PATH``: another policy file of that controller).
 
 Each call is timed alone and the median is reported; the observations are recorded from payload
 course flights (ReLU sparsity, which the C skips, is then what it is in flight). PyTorch and
@@ -10,14 +11,16 @@ use (``-std=c99 -O2``, baseline x86-64: ``fmaf`` is a libm call there), with
 ``-march=native`` (the compiler emits the CPU's FMA and vector instructions, as a
 flight-controller build for its own FPU does; the same bits as the first, tests/test_export_c.py).
 
-    .venv/bin/python benchmarks/export_latency.py [--calls 20000] [--policy PATH] [--no-integral]
+    .venv/bin/python benchmarks/export_latency.py [--controller adaptive] [--calls 20000] [--policy PATH] [--no-integral]
 
 Each runtime is timed as it is deployed, with the position integral every learned controller flies
 with by default (``--no-integral``: the network alone, the paper's controller): PyTorch runs
 ``PositionIntegral.shift`` and the network (what ``LearnedController`` does per step, without its
 128-row blocks), onnxruntime the graph with its ``state`` fed back, the C ``quadrl_policy_act``,
 which steps the integral in its state; one more C row is the ``-march=native`` build with
-``-DQUADRL_POLICY_NO_INTEGRAL``, the network alone, for what the integral costs.
+``-DQUADRL_POLICY_NO_INTEGRAL``, the network alone, for what the integral costs. For the adaptive
+controller every runtime also carries its window (PyTorch through ``ActorInputs``, as
+``LearnedController`` does, onnxruntime its ``window`` state, the C its state struct).
 
 The last line is ``c_us_per_step: X``, the ``-march=native`` build (goal: X <= 10).
 """
@@ -101,7 +104,9 @@ def _c_median_us(folder: Path, flags: list[str], obs: np.ndarray, calls: int) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=20000, help="timed calls per runtime (default 20000)")
-    parser.add_argument("--policy", default=None, help="a fully-learned policy file (default: the shipped one)")
+    parser.add_argument("--controller", default="fully-learned", choices=("fully-learned", "fixed", "adaptive"),
+                        help="the learned motor controller to time (default fully-learned)")
+    parser.add_argument("--policy", default=None, help="a policy file of that controller (default: the shipped one)")
     parser.add_argument("--no-integral", action="store_true", help="time the network alone, without the position integral")
     args = parser.parse_args()
     integral = not args.no_integral
@@ -110,44 +115,46 @@ def main() -> None:
     import torch
 
     from quadrl.controllers.learned import LearnedController
-    from quadrl.policy.integral import PositionIntegral
     from quadrl.deploy import export
     from quadrl.deploy.c_export import CFLAGS
     from quadrl.deploy.onnx_export import session
     from quadrl.deploy.parity import record_flights
+    from quadrl.policy.inputs import ActorInputs
 
     torch.set_num_threads(1)
-    reference = LearnedController("fully-learned", args.policy, integral=integral)
+    name = args.controller
+    reference = LearnedController(name, args.policy, integral=integral)
     obs = record_flights(reference, tests=16).obs.reshape(-1, 12)[:4000]
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        onnx_path = export("fully-learned", "onnx", folder / "policy.onnx", args.policy, integral=integral)[0]
-        export("fully-learned", "c", folder / "policy.c", args.policy, integral=integral)
+        onnx_path = export(name, "onnx", folder / "policy.onnx", args.policy, integral=integral)[0]
+        export(name, "c", folder / "policy.c", args.policy, integral=integral)
         (folder / "driver.c").write_text(DRIVER)
         np.ascontiguousarray(obs, np.float32).tofile(folder / "obs.f32")
         single = [o[None].copy() for o in obs]
 
         actor = reference.actor
-        position_integral = PositionIntegral(1, 1.0 / 40.0)
+        inputs = ActorInputs(1, 1.0 / 40.0, history=reference.history, integral=integral)
 
-        def torch_step(x):
+        def torch_step(x):  # what LearnedController does per step, without its 128-row blocks
             with torch.no_grad():
-                if integral:
-                    x = position_integral.shift(x.astype(np.float64))
-                return actor.deterministic(torch.from_numpy(x))
+                action = actor.deterministic(torch.from_numpy(inputs.rows(x.astype(np.float64) if integral else x)))
+            inputs.acted(action.numpy())
+            return action
 
         torch_us = _median_us(torch_step, single, args.calls)
         ort = session(onnx_path, threads=1)
-        if integral:
-            state = [np.zeros((1, 3))]
+        states = {i.name: np.zeros([1, i.shape[1]], np.float64 if i.type == "tensor(double)" else np.float32)
+                  for i in ort.get_inputs() if i.name != "obs"}  # the integral, the window: zeros at the start
+        outputs = ["action", *(f"{k}_out" for k in states)]
 
-            def ort_step(x):
-                action, state[0] = ort.run(["action", "state_out"], {"obs": x, "state": state[0]})
-                return action
+        def ort_step(x):
+            action, *after = ort.run(outputs, {"obs": x, **states})
+            for key, value in zip(states, after):
+                states[key] = value
+            return action
 
-            ort_us = _median_us(ort_step, single, args.calls)
-        else:
-            ort_us = _median_us(lambda x: ort.run(["action"], {"obs": x}), single, args.calls)
+        ort_us = _median_us(ort_step, single, args.calls)
         base = " ".join(CFLAGS[:2])
         rows = [(f"pytorch {torch.__version__}", torch_us), ("onnxruntime", ort_us)]
         rows.append((f"c, {base} (fmaf: a libm call)", _c_median_us(folder, list(CFLAGS), obs, args.calls)))
@@ -159,8 +166,8 @@ def main() -> None:
                          _c_median_us(folder, [*CFLAGS, "-march=native", "-DQUADRL_POLICY_NO_INTEGRAL"], obs, args.calls)))
 
     hidden = [layer for layer in actor.body if isinstance(layer, torch.nn.Linear)]
-    which = "shipped fully-learned policy" if args.policy is None else f"fully-learned policy {args.policy}"
-    print(f"{which}, 12-{'-'.join(str(h.out_features) for h in hidden)}-4, "
+    which = f"shipped {name} policy" if args.policy is None else f"{name} policy {args.policy}"
+    print(f"{which}, {hidden[0].in_features}-{'-'.join(str(h.out_features) for h in hidden)}-4, "
           f"{'with the position integral' if integral else 'the network alone'}, batch 1, one thread, "
           f"median of {args.calls} calls each")
     width = max(len(label) for label, _ in rows)

@@ -21,8 +21,8 @@ import torch
 
 from quadrl.cli import main
 from quadrl.controllers.base import Targets
-from quadrl.controllers.learned import LearnedController
-from quadrl.deploy import EXPORTABLE, export
+from quadrl.controllers.learned import PAPER_LEARNED, LearnedController
+from quadrl.deploy import export
 from quadrl.deploy.c_export import CFLAGS, CController, CPolicy, compile_shared, to_c
 from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, replay, synthetic_observations
 from quadrl.deploy.policy import ExportedPolicy, layers_of, read_policy
@@ -39,7 +39,7 @@ NO_INTEGRAL = "-DQUADRL_POLICY_NO_INTEGRAL"
 @pytest.fixture(scope="module")
 def c_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("c")
-    return {name: export(name, "c", folder / f"{name.replace('-', '_')}.c") for name in EXPORTABLE}
+    return {name: export(name, "c", folder / f"{name.replace('-', '_')}.c") for name in PAPER_LEARNED}
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +52,7 @@ def libraries(c_files, tmp_path_factory):
 def plain_files(tmp_path_factory):
     """``integral=False``: the network alone."""
     folder = tmp_path_factory.mktemp("plain")
-    return {name: export(name, "c", folder / f"{name.replace('-', '_')}_plain.c", integral=False) for name in EXPORTABLE}
+    return {name: export(name, "c", folder / f"{name.replace('-', '_')}_plain.c", integral=False) for name in PAPER_LEARNED}
 
 
 @pytest.fixture(scope="module")
@@ -63,12 +63,12 @@ def plain_libraries(plain_files, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def reference():
-    return {name: LearnedController(name) for name in EXPORTABLE}
+    return {name: LearnedController(name) for name in PAPER_LEARNED}
 
 
 @pytest.fixture(scope="module")
 def flights(reference):
-    return {name: record_flights(reference[name], tests=16) for name in EXPORTABLE}
+    return {name: record_flights(reference[name], tests=16) for name in PAPER_LEARNED}
 
 
 def test_compiles_as_strict_c99_without_allocation_or_other_headers(c_files, plain_files, tmp_path):
@@ -147,7 +147,7 @@ def test_the_header_documents_the_integral_with_the_python_constants(c_files, pl
 
 
 def test_network_matches_pytorch_on_10000_observations(libraries, reference, flights):
-    for name in EXPORTABLE:
+    for name in PAPER_LEARNED:
         obs = observation_set(flights[name])
         with torch.no_grad():
             expected = reference[name].actor.deterministic(torch.as_tensor(obs)).numpy()
@@ -179,7 +179,7 @@ def test_c_flies_as_the_learned_controller_step_by_step(libraries, reference, fl
     the integral builds up near the waypoints), (b) offsets held inside and outside the radius
     until the integral saturates at its limit. The integral is the same bits at every step, the
     actions agree within TOLERANCE."""
-    for name in EXPORTABLE:
+    for name in PAPER_LEARNED:
         policy = CPolicy(libraries[name])
         assert policy.has_integral and policy.carries_integral and policy.dt_s == DT
         assert policy.has_target == (name == "cascade")
@@ -223,7 +223,7 @@ def test_without_the_integral_it_is_the_network_alone(c_files, libraries, plain_
     recorded flights, within TOLERANCE; a motor policy's act is its network, bit for bit), and
     the default file built with -DQUADRL_POLICY_NO_INTEGRAL computes the same bits as it, its
     integral staying 0."""
-    for name in EXPORTABLE:
+    for name in PAPER_LEARNED:
         plain = CPolicy(plain_libraries[name])
         assert not plain.has_integral and not plain.carries_integral
         own = record_flights(LearnedController(name, integral=False), tests=8)
@@ -265,7 +265,7 @@ def test_results_do_not_depend_on_the_target_flags(c_files, libraries, flights, 
             assert np.array_equal(a, b) and np.array_equal(ia, ib), name
 
 
-@pytest.mark.parametrize("name", EXPORTABLE)
+@pytest.mark.parametrize("name", PAPER_LEARNED)
 def test_closed_loop_same_successes_on_100_payload_courses(libraries, reference, name):
     config = EvaluationConfig(task="payload", successes=100, max_tests=100)
     expected, _ = fly_batch(reference[name], config, 0, 100)

@@ -19,8 +19,8 @@ import torch
 
 from quadrl.cli import main
 from quadrl.controllers.base import Targets
-from quadrl.controllers.learned import LearnedController, shipped_policy_path
-from quadrl.deploy import EXPORTABLE, export
+from quadrl.controllers.learned import PAPER_LEARNED, LearnedController, shipped_policy_path
+from quadrl.deploy import export
 from quadrl.deploy.onnx_export import (GAINS_KEY, INTEGRAL_KEY, OPSET, PROVENANCE_KEY, RATE_KEY, OnnxController,
                                        onnx_metadata, session, to_onnx)
 from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, replay, synthetic_observations
@@ -38,24 +38,24 @@ NETWORK_OPS = ["Gemm", "Relu", "Gemm", "Relu", "Gemm", "Tanh", "Clip"]
 @pytest.fixture(scope="module")
 def onnx_files(tmp_path_factory):
     folder = tmp_path_factory.mktemp("onnx")
-    return {name: export(name, "onnx", folder / f"{name}.onnx")[0] for name in EXPORTABLE}
+    return {name: export(name, "onnx", folder / f"{name}.onnx")[0] for name in PAPER_LEARNED}
 
 
 @pytest.fixture(scope="module")
 def plain_files(tmp_path_factory):
     """``integral=False``: the network alone."""
     folder = tmp_path_factory.mktemp("plain")
-    return {name: export(name, "onnx", folder / f"{name}-plain.onnx", integral=False)[0] for name in EXPORTABLE}
+    return {name: export(name, "onnx", folder / f"{name}-plain.onnx", integral=False)[0] for name in PAPER_LEARNED}
 
 
 @pytest.fixture(scope="module")
 def reference():
-    return {name: LearnedController(name) for name in EXPORTABLE}
+    return {name: LearnedController(name) for name in PAPER_LEARNED}
 
 
 @pytest.fixture(scope="module")
 def flights(reference):
-    return {name: record_flights(reference[name], tests=16) for name in EXPORTABLE}
+    return {name: record_flights(reference[name], tests=16) for name in PAPER_LEARNED}
 
 
 def _values(values) -> list[tuple]:
@@ -119,7 +119,7 @@ def test_same_input_gives_byte_identical_files(onnx_files, plain_files, tmp_path
 
 
 def test_onnxruntime_matches_pytorch_on_10000_observations(plain_files, reference, flights):
-    for name in EXPORTABLE:
+    for name in PAPER_LEARNED:
         obs = observation_set(flights[name])
         assert obs.shape == (10_000, 12) and np.all(np.isfinite(obs))
         with torch.no_grad():
@@ -165,7 +165,7 @@ def test_onnx_flies_as_the_learned_controller_step_by_step(onnx_files, reference
     it reading the unshifted observation) against LearnedController, step by step: over the
     recorded payload flights (16 courses each) and over offsets held until the integral
     saturates. The integral is the same bits at every step, the actions agree within TOLERANCE."""
-    for name in EXPORTABLE:
+    for name in PAPER_LEARNED:
         controller = OnnxController(onnx_files[name])
         recorded = flights[name]
         got, integral = _fly(controller, recorded.obs, recorded.target_yaw)
@@ -184,7 +184,7 @@ def test_onnx_flies_as_the_learned_controller_step_by_step(onnx_files, reference
 def test_the_network_alone_flies_as_the_controller_without_integral(plain_files):
     """``integral=False``: the graph of the network alone, flown as LearnedController(name,
     integral=False) flies (its own recorded flights)."""
-    for name in EXPORTABLE:
+    for name in PAPER_LEARNED:
         own = record_flights(LearnedController(name, integral=False), tests=8)
         controller = OnnxController(plain_files[name])
         n = own.obs.shape[1]
@@ -219,7 +219,7 @@ def test_other_network_sizes_export_too(tmp_path):
     assert np.abs(session(path).run(["action"], {"obs": obs})[0] - expected).max() <= TOLERANCE
 
 
-@pytest.mark.parametrize("name", EXPORTABLE)
+@pytest.mark.parametrize("name", PAPER_LEARNED)
 def test_closed_loop_same_successes_on_100_payload_courses(onnx_files, reference, name):
     config = EvaluationConfig(task="payload", successes=100, max_tests=100)
     expected, _ = fly_batch(reference[name], config, 0, 100)

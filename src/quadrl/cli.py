@@ -348,7 +348,8 @@ def _arg(parser: argparse.ArgumentParser, *flags: str, check: checks.Check | Non
 def cmd_export(args: argparse.Namespace) -> int:
     from quadrl.deploy import export
 
-    written = export(args.controller, args.format, args.out, policy=args.policy, integral=not args.no_integral)
+    written = export(args.controller, args.format, args.out, policy=args.policy, integral=not args.no_integral,
+                     control_hz=args.control_hz)
     print(f"exported {args.controller} ({args.policy or 'shipped policy'}) as {args.format}: wrote "
           + " and ".join(str(p) for p in written))
     return 0
@@ -525,8 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export", help="write a learned controller's policy as ONNX, dependency-free C or safetensors",
                         description="Export a learned controller for deployment, as quadrl flies it (with its position "
                                     "integral unless --no-integral): ONNX (obs float32 [N, 12] and the integral state float64 "
-                                    "[N, 3] -> action float32 [N, 4] and the next state; provenance in its metadata) or a C99 "
-                                    ".h/.c pair (no allocation, only math.h; the integral in its state struct; the cascade with "
+                                    "[N, 3] -> action float32 [N, 4] and the next state; the adaptive controller's window is a further "
+                                    "state, window [N, 16K+1]; provenance in its metadata) or a C99 "
+                                    ".h/.c pair (no allocation, only math.h; the integral and window in its state struct; the cascade with "
                                     "its velocity PID) or a safetensors policy file (quadrl's own format, the network alone; "
                                     "converts a legacy .pt). Same input, same bytes.")
     ex.add_argument("--controller", required=True, choices=deploy.EXPORTABLE,
@@ -539,6 +541,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "position integral (default: with it)")
     ex.add_argument("--out", required=True, help="onnx: the .onnx file; c: NAME.c (NAME.h is written beside it); "
                                                  "safetensors: NAME.safetensors")
+    _arg(ex, "--control-hz", type=float, default=None, check=checks.control_hz,
+         help="onnx and c: the control rate the export's state is stepped at (position integral, the cascade's "
+              "velocity PID, the adaptive window's period entry), 1 to 1000 Hz (default: 40, as the paper; the "
+              "adaptive controller was trained at 40 and 100)")
     ex.set_defaults(func=cmd_export)
     return parser
 

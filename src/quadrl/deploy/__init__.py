@@ -6,7 +6,8 @@ the command line.
 
 Every export takes SPEC 3's 12 values and flies what ``quadrl.controllers.load(controller)``
 flies: by default the network with the position integral outside it
-(:mod:`quadrl.policy.integral`), which the ONNX and C exports keep as their state
+(:mod:`quadrl.policy.integral`), and for the adaptive controller its window of recent
+observations and actions (:mod:`quadrl.policy.history`), which the ONNX and C exports keep as their state
 (:mod:`quadrl.deploy.onnx_export`, :mod:`quadrl.deploy.c_export`); ``integral=False`` exports the
 network alone (``load(controller, integral=False)``, the paper's controller). A C export of the
 default can also be built without it (``-DQUADRL_POLICY_NO_INTEGRAL``).
@@ -54,17 +55,22 @@ def check_writable(path: str | Path) -> None:
 
 
 def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None = None,
-           integral: bool = True) -> list[Path]:
+           integral: bool = True, control_hz: float | None = None) -> list[Path]:
     """Export ``controller``'s policy (``policy``: a policy file; default the shipped one) as
     ``fmt`` to ``out``; returns the files written. ``integral`` (ONNX and C): with the position
     integral (default) or the network alone; a safetensors policy file holds only the network
     (the integral is chosen where it is loaded), so it refuses ``integral=False`` rather than
-    pretend to store it. The output paths are checked before the policy is read, so a bad
-    ``out`` fails at once."""
+    pretend to store it. ``control_hz`` (ONNX and C): the rate the export's state is stepped at
+    (the integral, the cascade's PID, the adaptive window's period entry), 40 Hz by default; the
+    adaptive controller was trained at 40 and 100 Hz. The output paths are checked before the
+    policy is read, so a bad ``out`` fails at once."""
     if controller not in EXPORTABLE:
         raise ValueError(f"controller {controller!r} cannot be exported; choose one of {list(EXPORTABLE)}")
     if not isinstance(integral, bool):
         raise ValueError(f"integral = {integral!r} must be True or False")
+    if fmt == "safetensors" and control_hz is not None:
+        raise ValueError("a safetensors policy file holds the network alone, which has no control rate; "
+                         "--control-hz is for onnx and c")
     if fmt == "safetensors" and not integral:
         raise ValueError("a safetensors policy file holds the network alone whatever integral says; fly it "
                          "without the integral with quadrl.controllers.load(NAME, policy=PATH, integral=False)")
@@ -84,7 +90,7 @@ def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None
     from quadrl.deploy.policy import read_policy
     from quadrl.io import atomic_write_bytes, atomic_write_text
 
-    exported = read_policy(controller, policy, integral)
+    exported = read_policy(controller, policy, integral, control_hz)
     if fmt == "onnx":
         from quadrl.deploy.onnx_export import to_onnx
 

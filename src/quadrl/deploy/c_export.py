@@ -43,9 +43,21 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   Without it: ``-DQUADRL_POLICY_NO_INTEGRAL`` builds the same file as the network alone
   (``quadrl.controllers.load(NAME, integral=False)``, the paper's controller; the state keeps a
   zero integral, the interface is the same), and ``export(..., integral=False)`` writes a file
-  with no integral code, byte for byte the export of before the integral existed. A macro rather
+  with no integral code. A macro rather
   than only an export option [chosen]: one file serves both controllers and the deployer picks at
   build time, without quadrl at hand; the export option is there for ONNX, which has no build step.
+
+- The adaptive controller (``adaptive``, :mod:`quadrl.policy.history`) keeps its window in the
+  state too: ``float window_obs[K][12]`` and ``float window_act[K][4]`` (newest first).
+  ``quadrl_policy_act`` still takes the 12 values; it builds the network's ``12 + 16 K + 1``
+  inputs (the observation as the network reads it, shifted by the integral, then the window,
+  then the period ``(float)(QUADRL_POLICY_DT_S / 0.025)``), runs the network, and pushes what it
+  read and the action into the window. At the first step after ``quadrl_policy_reset`` the window
+  is that first observation ``K`` times and actions 0, as in Python. The period entry makes the
+  control rate an input: the export's rate (``quadrl export --control-hz``, 40 Hz by default) or
+  ``-DQUADRL_POLICY_DT_S``. ``quadrl_policy_network`` then takes the full input row;
+  ``quadrl_policy_input_size()`` and ``quadrl_policy_history()`` say its layout.
+- Every export with a control period (cascade, integral, window) defines ``quadrl_policy_dt_s()``.
 
 Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) and of the position
 integral (gain, radius, limit) are printed from the Python modules that define them, so the two
@@ -60,6 +72,7 @@ import math
 import re
 import shutil
 import subprocess
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +81,8 @@ from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT_RAD
 from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
-from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy
+from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, window_rule, window_size
+from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
 from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
                                                   POSITION_INTEGRAL_RADIUS_M)
 
@@ -132,7 +146,8 @@ def _guard(stem: str) -> str:
 
 
 def _network_code(policy: ExportedPolicy) -> tuple[str, str]:
-    """Weight arrays and the body of ``quadrl_policy_network``."""
+    """Weight arrays and the body of ``quadrl_policy_network`` (its input is ``obs``, 12 values or
+    the adaptive controller's row)."""
     arrays, body = [], []
     widths = [layer.weight.shape[0] for layer in policy.layers]
     body.append("    int i, j;")
@@ -292,37 +307,119 @@ def _pid_code(policy: ExportedPolicy) -> str:
     ])
 
 
+def _act_and_reset(act_body: list[str], reset_body: list[str]) -> list[str]:
+    """``quadrl_policy_act`` and ``quadrl_policy_reset`` of a motor policy around their bodies
+    (both count the steps, which the first step's special cases read)."""
+    return ["void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4])", "{",
+            *act_body, "    s->steps += 1;", "}", "",
+            "void quadrl_policy_reset(quadrl_policy_state *s)", "{", *reset_body, "    s->steps = 0;", "}", ""]
+
+
 def _motor_code(policy: ExportedPolicy) -> str:
+    if policy.history is not None:
+        return _windowed_motor_code(policy)
     if not policy.integral:
-        return "\n".join([
-            "void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4])",
+        return "\n".join(_act_and_reset(["    quadrl_policy_network(obs, action);"], []))
+    return "\n".join(_act_and_reset(
+        ["    float in[12];",
+         "    position_integral_input(s, obs, in); /* first: the network reads this step's integral */",
+         "    quadrl_policy_network(in, action);"],
+        ["    int k;", "    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"]))
+
+
+def _windowed_motor_code(policy: ExportedPolicy) -> str:
+    """``quadrl_policy_act`` of the adaptive controller: the integral (where carried), the
+    window's input row, the network, and the push, as :class:`~quadrl.policy.inputs.ActorInputs`."""
+    k = policy.history
+    width = policy.input_size
+    obs_start, act_start = OBS_WIDTH, OBS_WIDTH + k * OBS_WIDTH
+    seen = (["    position_integral_input(s, obs, seen); /* first: the network reads this step's integral */"]
+            if policy.integral else [f"    for (k = 0; k < {OBS_WIDTH}; ++k) seen[k] = obs[k];"])
+    lines = [
+        "/* The adaptive controller's window (quadrl.policy.history.HistoryWindow): the network reads",
+        f" * seen (12), o_(t-1) .. o_(t-{k}) (12 each), a_(t-1) .. a_(t-{k}) (4 each), newest first, and the period. */",
+        f"static void window_input({'' if k else 'const '}quadrl_policy_state *s, const float seen[{OBS_WIDTH}], float in[{width}])",
+        "{",
+    ]
+    if k:
+        lines += [
+            "    int j, k;",
+            "    if (s->steps == 0) { /* the first step of a flight: the window holds what is seen now, actions 0 */",
+            f"        for (j = 0; j < {k}; ++j) {{",
+            f"            for (k = 0; k < {OBS_WIDTH}; ++k) s->window_obs[j][k] = seen[k];",
+            f"            for (k = 0; k < {ACT_WIDTH}; ++k) s->window_act[j][k] = 0.0f;",
+            "        }",
+            "    }",
+            f"    for (k = 0; k < {OBS_WIDTH}; ++k) in[k] = seen[k];",
+            f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {OBS_WIDTH}; ++k) in[{obs_start} + {OBS_WIDTH} * j + k] = s->window_obs[j][k];",
+            f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {ACT_WIDTH}; ++k) in[{act_start} + {ACT_WIDTH} * j + k] = s->window_act[j][k];",
+        ]
+    else:
+        lines += ["    int k;", "    (void)s;", f"    for (k = 0; k < {OBS_WIDTH}; ++k) in[k] = seen[k];"]
+    lines += [
+        f"    in[{width - 1}] = (float)(QUADRL_POLICY_DT_S / QUADRL_POLICY_PERIOD_SCALE_S); /* the control period / 25 ms */",
+        "}",
+        "",
+    ]
+    if k:
+        lines += [
+            "/* After the step: what the network read and the action it gave enter at the front. */",
+            f"static void window_push(quadrl_policy_state *s, const float seen[{OBS_WIDTH}], const float action[{ACT_WIDTH}])",
             "{",
-            "    quadrl_policy_network(obs, action);",
-            "    s->steps += 1;",
+            "    int j, k;",
+            f"    for (j = {k - 1}; j > 0; --j) {{",
+            f"        for (k = 0; k < {OBS_WIDTH}; ++k) s->window_obs[j][k] = s->window_obs[j - 1][k];",
+            f"        for (k = 0; k < {ACT_WIDTH}; ++k) s->window_act[j][k] = s->window_act[j - 1][k];",
+            "    }",
+            f"    for (k = 0; k < {OBS_WIDTH}; ++k) s->window_obs[0][k] = seen[k];",
+            f"    for (k = 0; k < {ACT_WIDTH}; ++k) s->window_act[0][k] = action[k] < -1.0f ? -1.0f : (action[k] > 1.0f ? 1.0f : action[k]);",
             "}",
             "",
-            "void quadrl_policy_reset(quadrl_policy_state *s)",
+        ]
+    lines += _act_and_reset(
+        [f"    float seen[{OBS_WIDTH}], in[{width}];",
+         *(["    int k;"] if not policy.integral else []),
+         *seen,
+         "    window_input(s, seen, in);",
+         "    quadrl_policy_network(in, action);",
+         *(["    window_push(s, seen, action);"] if k else [])],
+        [*(["    int j, k;"] if k else (["    int k;"] if policy.integral else [])),
+         *(["    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"] if policy.integral else []),
+         *([f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {OBS_WIDTH}; ++k) s->window_obs[j][k] = 0.0f;",
+            f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {ACT_WIDTH}; ++k) s->window_act[j][k] = 0.0f;"] if k else [])])
+    lines += [
+        f"int quadrl_policy_input_size(void) {{ return {width}; }}",
+        "",
+        f"int quadrl_policy_history(void) {{ return {k}; }}",
+        "",
+    ]
+    if k:
+        size = window_size(k)
+        lines += [
+            f"void quadrl_policy_window(const quadrl_policy_state *s, float out[{size}])",
             "{",
-            "    s->steps = 0;",
+            "    int j, k;",
+            f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {OBS_WIDTH}; ++k) out[{OBS_WIDTH} * j + k] = s->window_obs[j][k];",
+            f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {ACT_WIDTH}; ++k) out[{k * OBS_WIDTH} + {ACT_WIDTH} * j + k] = s->window_act[j][k];",
+            f"    out[{size - 1}] = s->steps > 0 ? 1.0f : 0.0f;",
             "}",
             "",
-        ])
+        ]
+    return "\n".join(lines)
+
+
+def _window_doc(policy: ExportedPolicy) -> str:
+    """The header's account of the adaptive controller's window, from the Python layout."""
+    k = policy.history
     return "\n".join([
-        "void quadrl_policy_act(quadrl_policy_state *s, const float obs[12], float action[4])",
-        "{",
-        "    float in[12];",
-        "    position_integral_input(s, obs, in); /* first: the network reads this step's integral */",
-        "    quadrl_policy_network(in, action);",
-        "    s->steps += 1;",
-        "}",
         "",
-        "void quadrl_policy_reset(quadrl_policy_state *s)",
-        "{",
-        "    int k;",
-        "    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;",
-        "    s->steps = 0;",
-        "}",
-        "",
+        f"History window (quadrl.policy.history, K = {k} steps): quadrl_policy_network reads",
+        f"QUADRL_POLICY_INPUT_SIZE = {policy.input_size} floats, built by quadrl_policy_act from obs and the state:",
+        textwrap.fill(window_rule(k, policy.dt_s) + ".", width=96),
+        "In C: seen = obs with the integral's shift; the window is s->window_obs[0..K-1] and",
+        "s->window_act[0..K-1] (newest first), filled at the first step after quadrl_policy_reset; the",
+        "period is (float)(QUADRL_POLICY_DT_S / QUADRL_POLICY_PERIOD_SCALE_S): build with",
+        "-DQUADRL_POLICY_DT_S=<your period> to fly at another rate (trained at 40 and 100 Hz).",
     ])
 
 
@@ -370,15 +467,14 @@ def _integral_code() -> str:
         "#endif",
         "}",
         "",
-        "double quadrl_policy_dt_s(void)",
-        "{",
-        "    return QUADRL_POLICY_DT_S;",
-        "}",
-        "",
     ])
 
 
-def _integral_doc(cascade: bool) -> str:
+_DT_CODE = "\n".join(["double quadrl_policy_dt_s(void)", "{", "    return QUADRL_POLICY_DT_S;", "}", ""])
+"""``quadrl_policy_dt_s``, defined by every export with a control period."""
+
+
+def _integral_doc(cascade: bool, dt_s: float = CONTROL_DT_S) -> str:
     """The header's account of the position integral, from the Python constants."""
     return "\n".join([
         "",
@@ -389,7 +485,7 @@ def _integral_doc(cascade: bool) -> str:
         "and the network reads obs with obs[0..2] replaced by (float)(e + I)"
         + (" (the velocity PID reads obs unshifted)." if cascade else "."),
         f"K = {POSITION_INTEGRAL_GAIN!r} 1/s, R = {POSITION_INTEGRAL_RADIUS_M!r} m, L = {POSITION_INTEGRAL_LIMIT_M!r} m, "
-        f"dt = QUADRL_POLICY_DT_S ({CONTROL_DT_S!r} s by default:",
+        f"dt = QUADRL_POLICY_DT_S ({dt_s!r} s by default:",
         "call quadrl_policy_act at that rate, or compile with -DQUADRL_POLICY_DT_S=<your period>).",
         "The integral holds the vehicle's offset, not the target's: keep it across target changes",
         "(waypoints) and reset only at the start of a flight. In double, one rounding per operation,",
@@ -406,7 +502,12 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         raise ValueError(f"C file name {stem!r} must be letters, digits, '_', '.' or '-', starting with a letter or '_'")
     cascade = policy.velocity_gains is not None
     integral = policy.integral
-    stepped = cascade or integral  # code that needs the control period
+    history = policy.history
+    if cascade and history is not None:
+        raise ValueError("a cascade policy reads the 12 values alone; it has no history window")
+    stepped = cascade or integral or history is not None  # code that needs the control period
+    rate_hz = 1.0 / policy.dt_s
+    rate_note = "40 Hz [SPEC 5]" if policy.dt_s == CONTROL_DT_S else f"{rate_hz:g} Hz (quadrl export --control-hz)"
     provenance = policy.provenance
     guard = _guard(stem)
     state_members = ["    unsigned long steps; /* calls of quadrl_policy_act since the last reset */"]
@@ -418,6 +519,11 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         ]
     if integral:
         state_members += ["    double position_integral[3]; /* I (m, world axes): the network reads e + I (see above) */"]
+    if history:
+        state_members += [
+            f"    float window_obs[{history}][{OBS_WIDTH}]; /* o_(t-1) .. o_(t-{history}), newest first, as the network read them */",
+            f"    float window_act[{history}][{ACT_WIDTH}]; /* a_(t-1) .. a_(t-{history}), newest first, clipped to [-1, 1] */",
+        ]
     action_doc = (
         ["action: 4 normalized motor speeds a_i in [-1, 1] of the plus frame, motor 1 on body +y,",
          "2 on -x, 3 on -y, 4 on +x (torques L (T1 - T3), L (T2 - T4), b (T1 - T2 + T3 - T4));",
@@ -444,10 +550,11 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         " *   [6..8] u, v, w        body-frame velocity (m/s; body x forward, y left, z up)",
         " *   [9..11] p, q, r       body angular rates (rad/s)",
         *_comment_lines("\n".join(action_doc)),
-        *([" * The velocity PID runs at QUADRL_POLICY_DT_S (1/40 s) and needs the target yaw: call",
+        *([f" * The velocity PID runs at QUADRL_POLICY_DT_S ({'1/40 s' if policy.dt_s == CONTROL_DT_S else f'{policy.dt_s!r} s'}) and needs the target yaw: call",
            " * quadrl_policy_act_target(s, obs, target_yaw, action); quadrl_policy_act assumes target yaw 0."]
           if cascade else []),
-        *(_comment_lines(_integral_doc(cascade)) if integral else []),
+        *(_comment_lines(_integral_doc(cascade, policy.dt_s)) if integral else []),
+        *(_comment_lines(_window_doc(policy)) if history is not None else []),
         " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
         " *",
         " * Provenance:",
@@ -465,8 +572,12 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         f'#define QUADRL_POLICY_CONTROLLER "{policy.controller}"',
         f'#define QUADRL_POLICY_SHA256 "{provenance["policy_sha256"]}"',
         *(["#ifndef QUADRL_POLICY_DT_S",
-           f"#define QUADRL_POLICY_DT_S {c_double(CONTROL_DT_S)} /* control period (s), 40 Hz [SPEC 5] */",
+           f"#define QUADRL_POLICY_DT_S {c_double(policy.dt_s)} /* control period (s), {rate_note} */",
            "#endif"] if stepped else []),
+        *([f"#define QUADRL_POLICY_HISTORY {history} /* K: steps in the window */",
+           f"#define QUADRL_POLICY_INPUT_SIZE {policy.input_size} /* the network's input: 12 + 16 K + 1 */",
+           f"#define QUADRL_POLICY_PERIOD_SCALE_S {c_double(PERIOD_SCALE_S)} /* the period enters as dt / 25 ms */"]
+          if history is not None else []),
         *(["/* The position integral's constants (quadrl.policy.integral); see above. */",
            f"#define QUADRL_POLICY_POSITION_INTEGRAL_GAIN {c_double(POSITION_INTEGRAL_GAIN)} /* K (1/s) */",
            f"#define QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M {c_double(POSITION_INTEGRAL_RADIUS_M)} /* R (m) */",
@@ -485,13 +596,22 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            "void quadrl_policy_act_target(quadrl_policy_state *s, const float obs[12], float target_yaw, float action[4]);"]
           if cascade else []),
         "/* The policy network alone (stateless): tanh of the actor's mean. */",
-        "void quadrl_policy_network(const float obs[12], float out[4]);",
+        *(["void quadrl_policy_network(const float obs[12], float out[4]);"] if history is None else
+          ["void quadrl_policy_network(const float obs[QUADRL_POLICY_INPUT_SIZE], float out[4]); /* the full row */",
+           "/* QUADRL_POLICY_INPUT_SIZE and QUADRL_POLICY_HISTORY, for bindings. */",
+           "int quadrl_policy_input_size(void);",
+           "int quadrl_policy_history(void);"]),
+        *([f"/* The window after the last step, as the ONNX export's window state: o_(t-1) .. o_(t-K) (12 each),",
+           " * a_(t-1) .. a_(t-K) (4 each), then 1 once a step was taken since the reset (else 0). */",
+           f"#define QUADRL_POLICY_WINDOW_SIZE {window_size(history)}",
+           "void quadrl_policy_window(const quadrl_policy_state *s, float out[QUADRL_POLICY_WINDOW_SIZE]);"]
+          if history else []),
         *(["/* The position integral I after the last quadrl_policy_act (m). */",
            "void quadrl_policy_position_integral(const quadrl_policy_state *s, double out[3]);",
            "/* 1, or 0 where built with -DQUADRL_POLICY_NO_INTEGRAL (the network alone). */",
-           "int quadrl_policy_integral_enabled(void);",
-           "/* QUADRL_POLICY_DT_S as compiled: the control period the integral is stepped with (s). */",
-           "double quadrl_policy_dt_s(void);"] if integral else []),
+           "int quadrl_policy_integral_enabled(void);"] if integral else []),
+        *([f"/* QUADRL_POLICY_DT_S as compiled: the control period the {'integral' if integral and history is None else 'state'} is stepped with (s). */",
+           "double quadrl_policy_dt_s(void);"] if stepped else []),
         "/* sizeof(quadrl_policy_state), for bindings that allocate it themselves. */",
         "int quadrl_policy_state_bytes(void);",
         "",
@@ -527,7 +647,8 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         "#endif",
         "",
         arrays,
-        "void quadrl_policy_network(const float obs[12], float out[4])",
+        ("void quadrl_policy_network(const float obs[12], float out[4])" if history is None else
+         "void quadrl_policy_network(const float obs[QUADRL_POLICY_INPUT_SIZE], float out[4])"),
         "{",
         network_body,
         "}",
@@ -538,6 +659,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         "}",
         "",
         *([_integral_code()] if integral else []),
+        *([_DT_CODE] if stepped else []),
         _pid_code(policy) if cascade else _motor_code(policy),
     ])
     return header, source
@@ -591,17 +713,31 @@ class CPolicy:
         """The export has the position integral's code (it may be built without it)."""
         self.has_integral = False
         """The build flies the position integral (not -DQUADRL_POLICY_NO_INTEGRAL)."""
-        self.dt_s = CONTROL_DT_S if self.has_target else None
+        self.dt_s: float | None = None
         """The control period the state is stepped with, as compiled (None: the network alone)."""
+        if hasattr(lib, "quadrl_policy_dt_s"):
+            lib.quadrl_policy_dt_s.argtypes = []
+            lib.quadrl_policy_dt_s.restype = ctypes.c_double
+            self.dt_s = float(lib.quadrl_policy_dt_s())
         if self.carries_integral:
             lib.quadrl_policy_position_integral.argtypes = [ptr, ptr]
             lib.quadrl_policy_position_integral.restype = None
             lib.quadrl_policy_integral_enabled.argtypes = []
             lib.quadrl_policy_integral_enabled.restype = ctypes.c_int
-            lib.quadrl_policy_dt_s.argtypes = []
-            lib.quadrl_policy_dt_s.restype = ctypes.c_double
             self.has_integral = bool(lib.quadrl_policy_integral_enabled())
-            self.dt_s = float(lib.quadrl_policy_dt_s())
+        self.history: int | None = None
+        """The adaptive controller's window (steps), None for the paper's controllers."""
+        self.input_size = OBS_SIZE
+        """Width of ``quadrl_policy_network``'s input."""
+        if hasattr(lib, "quadrl_policy_history"):
+            for name in ("quadrl_policy_history", "quadrl_policy_input_size"):
+                getattr(lib, name).argtypes = []
+                getattr(lib, name).restype = ctypes.c_int
+            self.history = int(lib.quadrl_policy_history())
+            self.input_size = int(lib.quadrl_policy_input_size())
+            if self.history:
+                lib.quadrl_policy_window.argtypes = [ptr, ptr]
+                lib.quadrl_policy_window.restype = None
         self.reset(0)
 
     def reset(self, n: int) -> None:
@@ -613,12 +749,15 @@ class CPolicy:
             self.lib.quadrl_policy_reset(p)
 
     def network(self, obs: np.ndarray) -> np.ndarray:
-        """``quadrl_policy_network`` on each row of ``obs`` ``(N, 12)``."""
+        """``quadrl_policy_network`` on each row of ``obs`` ``(N, input_size)`` (12, or the
+        adaptive controller's full row)."""
         obs = np.ascontiguousarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != self.input_size:
+            raise ValueError(f"network inputs of shape {obs.shape}; this export's network reads rows of {self.input_size}")
         out = np.empty((obs.shape[0], ACTION_SIZE), np.float32)
         o, a = obs.ctypes.data, out.ctypes.data
         for i in range(obs.shape[0]):
-            self.lib.quadrl_policy_network(o + 4 * OBS_SIZE * i, a + 4 * ACTION_SIZE * i)
+            self.lib.quadrl_policy_network(o + 4 * self.input_size * i, a + 4 * ACTION_SIZE * i)
         return out
 
     def integral(self) -> np.ndarray:
@@ -628,6 +767,17 @@ class CPolicy:
         out = np.empty((self.n, 3), np.float64)
         for i, s in enumerate(self._state_ptrs):
             self.lib.quadrl_policy_position_integral(s, out.ctypes.data + 24 * i)
+        return out
+
+    def window(self) -> np.ndarray:
+        """``(N, 16 K + 1)`` float32: each vehicle's window after the last step (``quadrl_policy_window``,
+        the layout of the ONNX export's window state)."""
+        if not self.history:
+            raise ValueError("this export keeps no history window")
+        size = window_size(self.history)
+        out = np.empty((self.n, size), np.float32)
+        for i, s in enumerate(self._state_ptrs):
+            self.lib.quadrl_policy_window(s, out.ctypes.data + 4 * size * i)
         return out
 
     def act(self, obs: np.ndarray, target_yaw: np.ndarray | None = None) -> np.ndarray:
@@ -657,8 +807,10 @@ class CController:
 
     def reset(self, n: int, dt: float) -> None:
         compiled = self.policy.dt_s
-        if (self.policy.has_target or self.policy.has_integral) and not math.isclose(dt, compiled, rel_tol=1e-12):
-            what = "runs its velocity PID" if self.policy.has_target else "steps its position integral"
+        stepped = self.policy.has_target or self.policy.has_integral or self.policy.history is not None
+        if stepped and not math.isclose(dt, compiled, rel_tol=1e-12):
+            what = ("runs its velocity PID" if self.policy.has_target else
+                    "steps its position integral" if self.policy.has_integral else "reads its control period")
             raise ValueError(f"the C export {what} at dt = {compiled} s ({1.0 / compiled:g} Hz); got dt = {dt} s "
                              "(compile with -DQUADRL_POLICY_DT_S=... for another rate)")
         self.policy.reset(n)

@@ -29,6 +29,19 @@ flies; :class:`~quadrl.policy.integral.PositionIntegral`) is the graph's state, 
   constants and the rule as JSON, ``quadrl.control_rate_hz``, and the provenance) say so. The
   cascade's velocity PID, beside the graph, reads ``obs`` unshifted.
 
+The adaptive controller's window (:mod:`quadrl.policy.history`, ``K`` steps) is state too:
+
+- input ``window`` float32 ``[N, 16 K + 1]``, zeros at the start of a flight, and output
+  ``window_out``, to feed back at the next step: ``o_(t-1) .. o_(t-K)`` (12 each, newest first),
+  ``a_(t-1) .. a_(t-K)`` (4 each), then a "started" flag (0 before the first step, 1 after);
+- inside: ``o_t`` = the observation the network reads (shifted by the integral where the graph
+  carries one); where the flag is 0 the window is taken as ``o_t`` ``K`` times and actions 0 (the
+  first step, as :class:`~quadrl.policy.history.HistoryWindow`); the network reads ``o_t``, the
+  window and the period ``float32(dt / 25 ms)`` (dt baked in, ``export(..., control_hz=...)``);
+  ``window_out`` is ``o_t``, the window's first ``K - 1`` observations, the action, its first
+  ``K - 1`` actions, and 1. The rule is in ``metadata_props`` (``quadrl.history_window``). With
+  ``K = 0`` there is no window state: the network reads ``o_t`` and the period.
+
 ``export(..., integral=False)`` writes the network alone (``obs`` -> ``action``, no state): the
 controller ``quadrl.controllers.load(NAME, integral=False)`` flies, the file of before the integral
 existed, byte for byte.
@@ -53,7 +66,9 @@ import numpy as np
 
 from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
-from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, integral_constants, integral_rule
+from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, integral_constants, integral_rule,
+                                  window_constants, window_period, window_rule, window_size)
+from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH
 from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
                                                   POSITION_INTEGRAL_RADIUS_M)
 
@@ -68,9 +83,12 @@ RATE_KEY = "quadrl.control_rate_hz"
 STATE_INPUT, STATE_OUTPUT = "state", "state_out"
 """The position integral: float64 ``[N, 3]`` in and out."""
 INTEGRAL_KEY = "quadrl.position_integral"
+WINDOW_INPUT, WINDOW_OUTPUT = "window", "window_out"
+"""The adaptive controller's window: float32 ``[N, 16 K + 1]`` in and out."""
+WINDOW_KEY = "quadrl.history_window"
 
 
-def _integral_nodes(helper, numpy_helper) -> tuple[list, list, str]:
+def _integral_nodes(helper, numpy_helper, dt_s: float) -> tuple[list, list, str]:
     """Nodes and initializers that step the position integral (``STATE_INPUT`` -> ``STATE_OUTPUT``)
     and build the network's input, ``obs`` with ``e`` replaced by ``float32(e + I')``; returns
     (nodes, initializers, input name). The double arithmetic is numpy's (PositionIntegral.shift):
@@ -86,7 +104,7 @@ def _integral_nodes(helper, numpy_helper) -> tuple[list, list, str]:
         const("integral.e_ends", [3], np.int64), const("integral.rest_starts", [3], np.int64),
         const("integral.rest_ends", [OBS_SIZE], np.int64), const("integral.split", [1, 1, 1], np.int64),
         const("integral.radius_m", POSITION_INTEGRAL_RADIUS_M),
-        const("integral.gain_dt", POSITION_INTEGRAL_GAIN * CONTROL_DT_S),
+        const("integral.gain_dt", POSITION_INTEGRAL_GAIN * dt_s),
         const("integral.zero", 0.0), const("integral.min", -POSITION_INTEGRAL_LIMIT_M),
         const("integral.max", POSITION_INTEGRAL_LIMIT_M),
     ]
@@ -114,6 +132,63 @@ def _integral_nodes(helper, numpy_helper) -> tuple[list, list, str]:
     return nodes, initializers, "network.input"
 
 
+def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str) -> tuple[list, list, str]:
+    """Nodes and initializers that build the adaptive network's input from ``seen`` (the
+    observation it reads) and the ``WINDOW_INPUT`` state; returns (nodes, initializers, input
+    name). :func:`_window_out_nodes` writes the next state."""
+    def const(name, value, dtype=np.int64):
+        return numpy_helper.from_array(np.array(value, dtype), name)
+
+    n = helper.make_node
+    k, obs_end, act_end = history, history * OBS_WIDTH, history * (OBS_WIDTH + ACT_WIDTH)
+    initializers = [const("window.first", [0]), const("window.one", [1]), const("window.axes", [1]),
+                    numpy_helper.from_array(window_period(dt_s).reshape(1, 1), "window.period")]
+    nodes = [  # the period as an [N, 1] column (Concat does not broadcast)
+        n("Shape", [seen], ["window.seen_shape"], name="window.seen_shape"),
+        n("Slice", ["window.seen_shape", "window.first", "window.one"], ["window.rows"], name="window.rows"),
+        n("Concat", ["window.rows", "window.one"], ["window.column_shape"], name="window.column_shape", axis=0),
+        n("Expand", ["window.period", "window.column_shape"], ["window.period_column"], name="window.period_column"),
+    ]
+    if k == 0:
+        nodes.append(n("Concat", [seen, "window.period_column"], ["window.input"], name="window.input", axis=1))
+        return nodes, initializers, "window.input"
+    initializers += [const("window.obs_end", [obs_end]), const("window.act_end", [act_end]),
+                     const("window.state_end", [act_end + 1]), const("window.repeats", [1, k]),
+                     numpy_helper.from_array(np.array(0.0, np.float32), "window.zero")]
+    nodes += [
+        n("Slice", [WINDOW_INPUT, "window.first", "window.obs_end", "window.axes"], ["window.past_obs"], name="window.past_obs"),
+        n("Slice", [WINDOW_INPUT, "window.obs_end", "window.act_end", "window.axes"], ["window.past_act"], name="window.past_act"),
+        n("Slice", [WINDOW_INPUT, "window.act_end", "window.state_end", "window.axes"], ["window.started"], name="window.started"),
+        n("Greater", ["window.started", "window.zero"], ["window.is_started"], name="window.is_started"),
+        n("Tile", [seen, "window.repeats"], ["window.first_obs"], name="window.first_obs"),  # the first step: o_t K times
+        n("Where", ["window.is_started", "window.past_obs", "window.first_obs"], ["window.obs"], name="window.obs"),
+        n("Where", ["window.is_started", "window.past_act", "window.zero"], ["window.act"], name="window.act"),
+        n("Concat", [seen, "window.obs", "window.act", "window.period_column"], ["window.input"], name="window.input", axis=1),
+    ]
+    return nodes, initializers, "window.input"
+
+
+def _window_out_nodes(helper, numpy_helper, history: int, seen: str) -> tuple[list, list]:
+    """``WINDOW_OUTPUT``: ``seen`` and the action enter the window at the front, the oldest
+    leave, the flag is 1."""
+    n = helper.make_node
+    k = history
+    initializers = [numpy_helper.from_array(np.array([[1.0]], np.float32), "window.one_float")]
+    nodes = [n("Expand", ["window.one_float", "window.column_shape"], ["window.started_out"], name="window.started_out")]
+    parts_obs, parts_act = [seen], [OUTPUT]
+    if k > 1:
+        initializers += [numpy_helper.from_array(np.array([(k - 1) * OBS_WIDTH], np.int64), "window.kept_obs_end"),
+                         numpy_helper.from_array(np.array([(k - 1) * ACT_WIDTH], np.int64), "window.kept_act_end")]
+        nodes += [
+            n("Slice", ["window.obs", "window.first", "window.kept_obs_end", "window.axes"], ["window.kept_obs"], name="window.kept_obs"),
+            n("Slice", ["window.act", "window.first", "window.kept_act_end", "window.axes"], ["window.kept_act"], name="window.kept_act"),
+        ]
+        parts_obs.append("window.kept_obs")
+        parts_act.append("window.kept_act")
+    nodes.append(n("Concat", [*parts_obs, *parts_act, "window.started_out"], [WINDOW_OUTPUT], name="window.out", axis=1))
+    return nodes, initializers
+
+
 def to_onnx(policy: ExportedPolicy) -> bytes:
     """The serialized ONNX model of ``policy`` (the same bytes for the same policy)."""
     import onnx
@@ -122,7 +197,13 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
     nodes, initializers = [], []
     current = INPUT
     if policy.integral:
-        nodes, initializers, current = _integral_nodes(helper, numpy_helper)
+        nodes, initializers, current = _integral_nodes(helper, numpy_helper, policy.dt_s)
+    windowed = policy.history is not None and policy.history > 0
+    if policy.history is not None:
+        seen = current
+        more_nodes, more_initializers, current = _window_nodes(helper, numpy_helper, policy.history, policy.dt_s, seen)
+        nodes += more_nodes
+        initializers += more_initializers
     for k, layer in enumerate(policy.layers):
         w, b = f"layer{k}.weight", f"layer{k}.bias"
         initializers += [numpy_helper.from_array(np.ascontiguousarray(layer.weight, np.float32), w),
@@ -141,6 +222,10 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
     initializers += [numpy_helper.from_array(np.array(-1.0, np.float32), "action.min"),
                      numpy_helper.from_array(np.array(1.0, np.float32), "action.max")]
     nodes.append(helper.make_node("Clip", [current, "action.min", "action.max"], [OUTPUT], name="action.clip"))
+    if windowed:
+        more_nodes, more_initializers = _window_out_nodes(helper, numpy_helper, policy.history, seen)
+        nodes += more_nodes
+        initializers += more_initializers
     inputs = [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["N", OBS_SIZE])]
     outputs = [helper.make_tensor_value_info(OUTPUT, TensorProto.FLOAT, ["N", ACTION_SIZE])]
     doc = f"quadrl {policy.controller} policy: obs [N, 12] -> action [N, 4] (SPEC 3, 9)"
@@ -150,19 +235,32 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         doc = (f"quadrl {policy.controller} policy with its position integral: obs [N, 12] float32 and {STATE_INPUT} "
                f"[N, 3] float64 (the integral I after the previous step; zeros at the start of a flight) -> action "
                f"[N, 4] float32 and {STATE_OUTPUT} [N, 3] float64 (feed it back as {STATE_INPUT} at the next step; one "
-               f"step every {CONTROL_DT_S!r} s). Integral: {integral_rule()} (SPEC 3, 9)")
+               f"step every {policy.dt_s!r} s). Integral: {integral_rule(policy.dt_s)} (SPEC 3, 9)")
+    if policy.history is not None:
+        size = window_size(policy.history)
+        if windowed:
+            inputs.append(helper.make_tensor_value_info(WINDOW_INPUT, TensorProto.FLOAT, ["N", size]))
+            outputs.append(helper.make_tensor_value_info(WINDOW_OUTPUT, TensorProto.FLOAT, ["N", size]))
+            doc += (f". History window: {WINDOW_INPUT} [N, {size}] float32 (zeros at the start of a flight) -> "
+                    f"{WINDOW_OUTPUT} (feed it back as {WINDOW_INPUT} at the next step)")
+        doc += f". Network input: {window_rule(policy.history, policy.dt_s)}"
     graph = helper.make_graph(nodes, f"quadrl_{policy.controller.replace('-', '_')}", inputs, outputs,
                               initializer=initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], ir_version=IR_VERSION,
                               producer_name="quadrl", producer_version=__version__, doc_string=doc)
     props = {PROVENANCE_KEY: policy.provenance_json()}
+    rate = repr(1.0 / policy.dt_s)  # after the first piece of state that needs it (the files' order of before)
     if policy.velocity_gains is not None:
         props[GAINS_KEY] = json.dumps(policy.velocity_gains.to_dict(), sort_keys=True)
-        props[RATE_KEY] = repr(float(policy.provenance["control_rate_hz"]))
+        props[RATE_KEY] = rate
     if policy.integral:
-        props[INTEGRAL_KEY] = json.dumps({**integral_constants(), "input": STATE_INPUT, "output": STATE_OUTPUT},
+        props[INTEGRAL_KEY] = json.dumps({**integral_constants(policy.dt_s), "input": STATE_INPUT, "output": STATE_OUTPUT},
                                          sort_keys=True)
-        props[RATE_KEY] = repr(1.0 / CONTROL_DT_S)
+        props[RATE_KEY] = rate
+    if policy.history is not None:
+        names = {"input": WINDOW_INPUT, "output": WINDOW_OUTPUT} if windowed else {}
+        props[WINDOW_KEY] = json.dumps({**window_constants(policy.history, policy.dt_s), **names}, sort_keys=True)
+        props[RATE_KEY] = rate
     helper.set_model_props(model, props)
     onnx.checker.check_model(model)
     return model.SerializeToString(deterministic=True)
@@ -188,9 +286,10 @@ def session(path: str | Path, threads: int = 1):
 
 class OnnxController:
     """A :class:`~quadrl.controllers.base.Controller` that runs an exported ONNX policy, its
-    position integral fed back from one step to the next where the graph carries one; for the
-    cascade, the velocity PID of the file's ``quadrl.velocity_gains`` turns its setpoints into
-    motor actions, as :class:`~quadrl.controllers.learned.LearnedController` does."""
+    state (the position integral, the adaptive controller's window) fed back from one step to
+    the next where the graph carries one; for the cascade, the velocity PID of the file's
+    ``quadrl.velocity_gains`` turns its setpoints into motor actions, as
+    :class:`~quadrl.controllers.learned.LearnedController` does."""
 
     def __init__(self, path: str | Path):
         from quadrl.controllers.gains import gains_from_dict
@@ -204,42 +303,65 @@ class OnnxController:
         self.pid = None
         if GAINS_KEY in meta:
             self.pid = VelocityPID(gains_from_dict(json.loads(meta[GAINS_KEY]), where=f"{self.path} {GAINS_KEY}"))
-        self.dt_s: float | None = json.loads(meta[INTEGRAL_KEY])["dt_s"] if INTEGRAL_KEY in meta else None
-        """The control period the graph's position integral is stepped with (None: the network alone)."""
+        self.carries_integral = INTEGRAL_KEY in meta
+        window = json.loads(meta[WINDOW_KEY]) if WINDOW_KEY in meta else None
+        self.window_size = window["state_size"] if window is not None else 0
+        """Floats of the adaptive window state (0: none)."""
+        constants = json.loads(meta[INTEGRAL_KEY]) if self.carries_integral else window
+        self.dt_s: float | None = constants["dt_s"] if constants is not None else None
+        """The control period the graph's state is stepped with (None: the network alone)."""
         self.integral: np.ndarray | None = None
         """``(N, 3)`` float64: the position integral after the last step (graphs that carry one)."""
+        self.window: np.ndarray | None = None
+        """``(N, window_size)`` float32: the window after the last step (adaptive graphs)."""
         self.n: int | None = None
 
     def reset(self, n: int, dt: float) -> None:
         if self.dt_s is not None and not math.isclose(dt, self.dt_s, rel_tol=1e-12):
-            raise ValueError(f"{self.path} steps its position integral at dt = {self.dt_s} s ({1.0 / self.dt_s:g} Hz); "
-                             f"got dt = {dt} s (its dt is a constant of the graph)")
+            what = "steps its position integral" if self.carries_integral else "reads its control period"
+            raise ValueError(f"{self.path} {what} at dt = {self.dt_s} s ({1.0 / self.dt_s:g} Hz); "
+                             f"got dt = {dt} s (its dt is a constant of the graph: export with --control-hz)")
         self.n = n
-        if self.dt_s is not None:
+        if self.carries_integral:
             self.integral = np.zeros((n, 3))
+        if self.window_size:
+            self.window = np.zeros((n, self.window_size), np.float32)
         if self.pid is not None:
             self.pid.reset(n, dt)
 
     def policy(self, obs: np.ndarray) -> np.ndarray:
         """The graph's output for observations ``(N, 12)`` (a stateless graph: the network alone)."""
-        if self.dt_s is not None:
-            raise ValueError(f"{self.path} carries the position integral as its state: use step(obs, state)")
+        if self.carries_integral or self.window_size:
+            raise ValueError(f"{self.path} carries state (the position integral or a window): use step(obs, state)")
         return self.session.run([OUTPUT], {INPUT: np.ascontiguousarray(obs, dtype=np.float32)})[0]
 
-    def step(self, obs: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(action, state_out)`` of a graph with the position integral, for observations
-        ``(N, 12)`` and the integral after the previous step ``(N, 3)``."""
-        feed = {INPUT: np.ascontiguousarray(obs, dtype=np.float32),
-                STATE_INPUT: np.ascontiguousarray(state, dtype=np.float64)}
-        action, state_out = self.session.run([OUTPUT, STATE_OUTPUT], feed)
-        return action, state_out
+    def step(self, obs: np.ndarray, state: np.ndarray | None = None,
+             window: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """One step of the graph for observations ``(N, 12)`` and its state after the previous
+        step: ``state`` the integral ``(N, 3)`` float64 (graphs with one), ``window`` ``(N,
+        window_size)`` float32 (adaptive graphs). Returns ``(action, state_out)``,
+        ``(action, window_out)`` or ``(action, state_out, window_out)``, as the graph carries them."""
+        feed = {INPUT: np.ascontiguousarray(obs, dtype=np.float32)}
+        outputs = [OUTPUT]
+        if self.carries_integral:
+            feed[STATE_INPUT] = np.ascontiguousarray(state, dtype=np.float64)
+            outputs.append(STATE_OUTPUT)
+        if self.window_size:
+            feed[WINDOW_INPUT] = np.ascontiguousarray(window, dtype=np.float32)
+            outputs.append(WINDOW_OUTPUT)
+        return tuple(self.session.run(outputs, feed))
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         from quadrl.controllers.velocity_commands import velocity_setpoints
 
         obs = check_observations(obs, self.n, self.name)
-        if self.integral is not None:
-            action, self.integral = self.step(obs, self.integral)
+        if self.carries_integral or self.window_size:
+            out = list(self.step(obs, self.integral, self.window))
+            action = out.pop(0)
+            if self.carries_integral:
+                self.integral = out.pop(0)
+            if self.window_size:
+                self.window = out.pop(0)
         else:
             action = self.policy(obs)
         if self.pid is None:

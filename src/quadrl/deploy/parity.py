@@ -3,6 +3,13 @@ random, at the edges (zeros, +-1e3, one component at a time), and recorded from 
 the payload course (:func:`record_flights`, through the protocol's own :func:`fly_batch`, with the
 position integral the controller kept at each step), and sequences that drive the position
 integral through its radius and into its clip (:func:`offset_sequences`).
+
+The adaptive controller's window needs one more tool. Its network reads its own last actions, so
+a replay feeds each export's 1e-7 rounding differences back into the next input; over a flight
+of several hundred steps flown open loop (the observations recorded, not flown again) they can
+grow to 1e-1 (measured on the shipped policy: below 1e-5 for 130 steps, 5e-2 at step 400).
+:func:`shadow_window` therefore checks one step at a time: the Python inputs adopt the export's
+window after every step, so each step is compared from the same state.
 """
 
 from __future__ import annotations
@@ -15,6 +22,8 @@ from quadrl.controllers.base import Controller, Targets
 from quadrl.deploy.policy import OBS_SIZE
 from quadrl.envs.observation import E_POS
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
+from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH
+from quadrl.policy.inputs import ActorInputs
 from quadrl.policy.integral import POSITION_INTEGRAL_RADIUS_M
 
 EDGE = 1e3
@@ -136,3 +145,47 @@ def replay(controller: Controller, obs_steps: np.ndarray, dt: float, yaw_steps: 
         if integral is not None:
             integrals.append(np.array(integral(controller), dtype=np.float64))
     return np.stack(actions), (np.stack(integrals) if integrals else None)
+
+
+def window_state(inputs: ActorInputs) -> np.ndarray:
+    """The window of ``inputs`` in the exports' layout ``(N, 16 K + 1)`` float32 (the ONNX
+    ``window`` state, C's ``quadrl_policy_window``): observations, actions, the started flag."""
+    window = inputs.window
+    started = np.full((inputs.n, 1), 0.0 if inputs._first else 1.0, np.float32)
+    return np.concatenate([window.observations.reshape(inputs.n, -1), window.actions.reshape(inputs.n, -1), started], axis=1)
+
+
+def adopt_window(inputs: ActorInputs, state: np.ndarray) -> None:
+    """Set the window of ``inputs`` (after a step) to an export's ``state`` ``(N, 16 K + 1)``."""
+    window = inputs.window
+    k, n = window.history, inputs.n
+    state = np.asarray(state, np.float32)
+    window.observations[:] = state[:, : k * OBS_WIDTH].reshape(n, k, OBS_WIDTH)
+    window.actions[:] = state[:, k * OBS_WIDTH : k * (OBS_WIDTH + ACT_WIDTH)].reshape(n, k, ACT_WIDTH)
+
+
+def shadow_window(actor, history: int, obs_steps: np.ndarray, dt: float, integral: bool, export_step) -> dict:
+    """Fly an adaptive export and the Python inputs (:class:`~quadrl.policy.inputs.ActorInputs`
+    and the actor) side by side over ``obs_steps`` ``(T, N, 12)`` from a reset, the Python side
+    adopting the export's window after every step. ``export_step(obs)`` is one step of the
+    export from its own state: ``(action (N, 4), window after the step (N, 16 K + 1))``.
+
+    Returns the largest action difference, the largest difference of the window's actions, and
+    whether the window's observations and started flags were the same bits at every step."""
+    from quadrl.controllers.learned import blocked_deterministic
+
+    n = obs_steps.shape[1]
+    inputs = ActorInputs(n, dt, history=history, integral=integral)
+    worst_action = worst_window_action = 0.0
+    same_observations = True
+    split = history * OBS_WIDTH
+    for obs in obs_steps:
+        expected = blocked_deterministic(actor, inputs.rows(np.asarray(obs, np.float64)))
+        inputs.acted(expected)
+        got, window = export_step(obs)
+        mine = window_state(inputs)
+        worst_action = max(worst_action, float(np.abs(got - expected).max()))
+        worst_window_action = max(worst_window_action, float(np.abs(window[:, split:-1] - mine[:, split:-1]).max()))
+        same_observations &= bool(np.array_equal(window[:, :split], mine[:, :split]) and np.array_equal(window[:, -1], mine[:, -1]))
+        adopt_window(inputs, window)
+    return {"action": worst_action, "window_action": worst_window_action, "same_observations": same_observations}

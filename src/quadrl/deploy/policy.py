@@ -33,6 +33,7 @@ import numpy as np
 from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
 from quadrl.deploy.formats import EXPORTABLE
+from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width
 from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
                                                   POSITION_INTEGRAL_RADIUS_M)
 
@@ -43,6 +44,7 @@ stepped with it [SPEC 5: 40 Hz, the rate the policies are flown at]."""
 ACTION_SIZE = 4  # [SPEC 3]
 
 ACTION_MEANING = {
+    "adaptive": "normalized motor speeds a_i in [-1, 1], Omega_i = 5323 (1 + a_i) RPM, motors 1..4 (SPEC 1, 3)",
     "fully-learned": "normalized motor speeds a_i in [-1, 1], Omega_i = 5323 (1 + a_i) RPM, motors 1..4 (SPEC 1, 3)",
     "fixed": "normalized motor speeds a_i in [-1, 1], Omega_i = 5323 (1 + a_i) RPM, motors 1..4 (SPEC 1, 3)",
     "cascade": "world-frame velocity setpoints v_x, v_y, v_z (x 1 m/s) and yaw-rate setpoint (x 1 rad/s), "
@@ -74,6 +76,41 @@ def integral_constants(dt_s: float = CONTROL_DT_S) -> dict:
             "rule": integral_rule(dt_s)}
 
 
+def window_size(history: int) -> int:
+    """Floats of the window state the exports carry for ``history`` steps: ``K`` observations,
+    ``K`` actions and the "started" flag (0 for ``K = 0``: the input is then the observation and
+    the period, no state)."""
+    return history * (OBS_WIDTH + ACT_WIDTH) + 1 if history > 0 else 0
+
+
+def window_period(dt_s: float) -> np.float32:
+    """The period entry of the adaptive network's input, as :class:`~quadrl.policy.history.HistoryWindow`
+    computes it: ``float32(dt / 25 ms)``, the division in double."""
+    return np.float32(dt_s / PERIOD_SCALE_S)
+
+
+def window_rule(history: int, dt_s: float = CONTROL_DT_S) -> str:
+    """The adaptive network's input and its window state, in words (as
+    :class:`~quadrl.policy.history.HistoryWindow` and :class:`~quadrl.policy.inputs.ActorInputs`)."""
+    k, width = history, input_width(history)
+    seen = "o = the observation as the network reads it (obs, with obs[0:3] shifted by the position integral where the export carries it)"
+    period = (f"the last entry is float32(dt / {PERIOD_SCALE_S!r} s) = {float(window_period(dt_s))!r} (dt = {dt_s!r} s, "
+              f"the control period)")
+    if k == 0:
+        return f"the network reads {width} values: {seen}, then the period; {period}; no window (K = 0)"
+    return (f"the network reads {width} values: o_t (12), o_(t-1) .. o_(t-{k}) (12 each, newest first), a_(t-1) .. "
+            f"a_(t-{k}) (4 each, newest first), then the period; {seen}; a = the action it gave, clipped to [-1, 1]; "
+            f"at the first step of a flight the window holds o_t {k} times and actions 0; after each step o_t and a_t "
+            f"enter the window at the front and the oldest leave; {period}")
+
+
+def window_constants(history: int, dt_s: float = CONTROL_DT_S) -> dict:
+    """The window's layout and rule, as the exports' metadata records them."""
+    return {"history": history, "input_size": input_width(history), "state_size": window_size(history),
+            "period": float(window_period(dt_s)), "period_scale_s": PERIOD_SCALE_S, "dt_s": dt_s,
+            "rule": window_rule(history, dt_s)}
+
+
 @dataclass(frozen=True)
 class Dense:
     """``y = activation(weight @ x + bias)``; ``weight`` float32 ``(out, in)``."""
@@ -90,7 +127,7 @@ class ExportedPolicy:
 
     controller: str
     layers: tuple[Dense, ...]
-    """Observation (12) -> action (4), in order; the last ends in ``tanh``."""
+    """Input (:attr:`input_size`) -> action (4), in order; the last ends in ``tanh``."""
     velocity_gains: PIDGains | None
     """The cascade's velocity PID (the gains the policy was trained with); None otherwise."""
     provenance: dict
@@ -98,6 +135,17 @@ class ExportedPolicy:
     integral: bool = False
     """The export flies the position integral (see the module doc); :func:`read_policy` sets it
     (True by default, as ``LearnedController``); a bare description is the network alone."""
+    history: int | None = None
+    """The adaptive controller's window (control steps, :mod:`quadrl.policy.history`); None: the
+    network reads the 12 values alone (the paper's controllers)."""
+    dt_s: float = CONTROL_DT_S
+    """The control period the export's state is stepped with (the integral, the cascade's PID,
+    the window's period entry) [SPEC 5: 40 Hz by default]."""
+
+    @property
+    def input_size(self) -> int:
+        """Width of the network's input: 12, or the adaptive window's row."""
+        return OBS_SIZE if self.history is None else input_width(self.history)
 
     def provenance_json(self) -> str:
         """The provenance as canonical JSON (sorted keys), the same bytes for the same input."""
@@ -129,9 +177,10 @@ def file_sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def layers_of(actor) -> tuple[Dense, ...]:
+def layers_of(actor, input_size: int = OBS_SIZE) -> tuple[Dense, ...]:
     """The deterministic network of a :class:`quadrl.policy.actor.Actor` as :class:`Dense` layers:
-    its body (Linear, ReLU, ...) then the mean head with ``tanh``."""
+    its body (Linear, ReLU, ...) then the mean head with ``tanh``; ``input_size``: 12, or the
+    adaptive controller's window row (:func:`quadrl.policy.history.input_width`)."""
     from torch import nn
 
     layers: list[Dense] = []
@@ -149,7 +198,7 @@ def layers_of(actor) -> tuple[Dense, ...]:
     head = actor.mean
     layers.append(Dense(head.weight.detach().cpu().numpy().astype(np.float32),
                         head.bias.detach().cpu().numpy().astype(np.float32), "tanh"))
-    width = OBS_SIZE
+    width = input_size
     for k, layer in enumerate(layers):
         if layer.weight.shape[1] != width or layer.bias.shape != (layer.weight.shape[0],):
             raise ValueError(f"layer {k} has weight {layer.weight.shape} and bias {layer.bias.shape} after a width of {width}")
@@ -190,14 +239,32 @@ def load_learned(controller: str, policy: str | Path | None = None, integral: bo
     return learned, path
 
 
-def read_policy(controller: str, policy: str | Path | None = None, integral: bool = True) -> ExportedPolicy:
+def control_period(control_hz: float | None) -> float:
+    """The export's control period (s) for a rate in Hz (None: the experiments' 40 Hz), or one line
+    naming the allowed range (``quadrl.envs.core.CONTROL_HZ_RANGE``)."""
+    if control_hz is None:
+        return CONTROL_DT_S
+    from quadrl.envs.core import CONTROL_HZ_RANGE
+
+    lo, hi = CONTROL_HZ_RANGE
+    if (isinstance(control_hz, (bool, np.bool_)) or not isinstance(control_hz, (int, float, np.integer, np.floating))
+            or not math.isfinite(control_hz) or not lo <= control_hz <= hi):
+        raise ValueError(f"control_hz = {control_hz!r} must be a control rate in [{lo:g}, {hi:g}] Hz")
+    return 1.0 / float(control_hz)
+
+
+def read_policy(controller: str, policy: str | Path | None = None, integral: bool = True,
+                control_hz: float | None = None) -> ExportedPolicy:
     """The :class:`ExportedPolicy` of ``policy`` (default: the shipped policy of ``controller``),
     read through the controller that flies it (:func:`load_learned`, with its errors);
     ``integral``: with the position integral (the default, as ``LearnedController``) or the
-    network alone. The provenance of an integral export says so (``position_integral``: its
-    constants and rule); that of a network-only one is as it was before the integral existed."""
+    network alone; ``control_hz``: the rate its state is stepped at (default 40 Hz). The
+    provenance of an integral export says so (``position_integral``: its constants and rule); that
+    of a network-only one is as it was before the integral existed; an adaptive one records its
+    window (``history_window``: :func:`window_constants`)."""
     from quadrl.io import git_commit
 
+    dt_s = control_period(control_hz)
     learned, path = load_learned(controller, policy, integral)
     metadata = {k: v for k, v in learned.metadata.items() if k != "actor"}
     gains = learned.pid.gains if learned.pid is not None else None
@@ -211,10 +278,18 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
         "observation": OBSERVATION_MEANING,
         "action": ACTION_MEANING[controller],
     }
+    stepped = gains is not None or learned.use_integral or learned.history is not None
     if gains is not None:
         provenance["velocity_gains"] = gains.to_dict()
-        provenance["control_rate_hz"] = 40.0  # [SPEC 5] the velocity PID's dt is 1/40 s
     if learned.use_integral:
-        provenance["position_integral"] = integral_constants()
-        provenance["control_rate_hz"] = 1.0 / CONTROL_DT_S
-    return ExportedPolicy(controller, layers_of(learned.actor), gains, provenance, learned.use_integral)
+        provenance["position_integral"] = integral_constants(dt_s)
+    if learned.history is not None:
+        provenance["history_window"] = window_constants(learned.history, dt_s)
+    if stepped:
+        provenance["control_rate_hz"] = 1.0 / dt_s  # [SPEC 5: 40 Hz by default]
+    elif control_hz is not None:
+        raise ValueError(f"control_hz = {control_hz!r}: the network alone of {controller!r} keeps no state and has no "
+                         "control period; leave control_hz out")
+    width = OBS_SIZE if learned.history is None else input_width(learned.history)
+    return ExportedPolicy(controller, layers_of(learned.actor, width), gains, provenance, learned.use_integral,
+                          learned.history, dt_s)
