@@ -307,7 +307,9 @@ def test_report_mends_what_a_researcher_asked_for(tiny_report):
     gains = report.split("## PID gains")[1].split("\n## ")[0]
     assert "| kp_xy | 0.8814 | 0.52 |" in gains and "figures/tuning-curves.png" in gains
     runs = report.split("## Training runs")[1].split("\n## ")[0]
-    assert runs.count("| yes |") == 3  # one selected run per shipped learned controller
+    assert runs.count("| yes |") == 4  # one selected run per shipped learned controller, the adaptive one's included
+    adaptive = [line for line in runs.splitlines() if line.startswith("| adaptive |")]
+    assert len(adaptive) == 1 and "| 3000" in adaptive[0]  # its one run, budgeted in transitions (3e6)
 
 
 def _flight(test: int, success: bool, x: float, steps: int = 40) -> dict:

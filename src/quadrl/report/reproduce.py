@@ -255,13 +255,16 @@ def _gains_rows(config: ReproduceConfig) -> list[dict]:
 
 
 def _training_run_rows(config: ReproduceConfig, curves: dict) -> list[dict]:
-    """Each training run's last test point and, for the shipped policies, its selection rate."""
+    """Each training run's last test point and, for the shipped policies, its selection rate (the
+    adaptive controller's one shipped run: chosen by evaluation, README "Adaptive controller")."""
     rows = []
     for name, runs in curves.items():
         selection = {}
         policy = Path(config.policies.get(name) or shipped_policy_path(name)).with_suffix(".json")
         if name not in config.policies and policy.exists():
             selection = json.loads(policy.read_text()).get("selection") or {}
+            if name == "adaptive" and len(runs) == 1:
+                selection = {"selected": 0}
         rates = selection.get("selection_success_rate") or []
         for k, run in enumerate(runs):
             if not run:
@@ -278,6 +281,7 @@ def _training_run_rows(config: ReproduceConfig, curves: dict) -> list[dict]:
 
             rows.append({
                 "controller": LABELS[name], "run": str(number), "episodes": last.get("episode", "-"),
+                "transitions": last.get("env_steps", "-"),
                 "test success": num("test_success", 2), "test return": num("test_return", 1),
                 "test final error (m)": num("test_error", 3),
                 "selection success rate": f"{rates[number]:.0%}" if number < len(rates) and rates[number] is not None else "-",
@@ -287,7 +291,7 @@ def _training_run_rows(config: ReproduceConfig, curves: dict) -> list[dict]:
 
 
 def build_report(config: ReproduceConfig, results: Results, made: dict, meta: dict,
-                 curves: dict | None = None) -> document.Report:
+                 curves: dict | None = None, adaptive_runs: list | None = None) -> document.Report:
     def figs(*keys):
         return [made[k] for k in keys if k in made]
 
@@ -321,8 +325,12 @@ def build_report(config: ReproduceConfig, results: Results, made: dict, meta: di
         document.Section("Training", "Test points of the training runs of each learned controller. "
                          + _warmup_text(config, curves or {}), None, figs("training", "training-adaptive")),
         document.Section("Training runs", "Each run's last test point; for the shipped policies the success rate "
-                         "on the selection set, and which run was selected (the best) [paper 5].",
-                         _training_run_rows(config, curves or {}) or None),
+                         "on the selection set, and which run was selected (the best) [paper 5]. The adaptive "
+                         "controller's test point is its own training course's (paper's vehicles; budgeted in "
+                         "transitions), its shipped run chosen by evaluation among others (README, \"Adaptive "
+                         "controller\").",
+                         _training_run_rows(config, {**(curves or {}), **({"adaptive": adaptive_runs} if adaptive_runs else {})})
+                         or None),
         document.Section("PID gains", "The gains the experiments fly beside the paper's (its Tables of PID gains; "
                          "`T_e` and `r_t` shape the pose PID's reference trajectory). Ours were tuned with CMA-ES "
                          "on our simulator, the paper's on its own.", _gains_rows(config) or None, figs("tuning")),
@@ -386,7 +394,7 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         "figures": [name for name, _ in made.values()], "tables": table_rows,
         "summaries": {f"{c}/{e}": r.summary for (c, e), r in results.experiments.items()},
     }
-    report = build_report(config, results, made, meta, curves)
+    report = build_report(config, results, made, meta, curves, adaptive_runs)
     if robust is not None:
         from quadrl.report import robustness
 
