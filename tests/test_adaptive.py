@@ -400,9 +400,10 @@ def test_the_survival_bonus_fades_after_the_curriculum_and_pays_the_rewards():
     _, reward, _, _, _ = part.step(hover)
     m, scale = part.core.measurement, part.core.dt / 0.05
     np.testing.assert_allclose(reward, (0.1 - (1.0 * m.error_norm + 0.1 * m.tilt_norm + 0.5 * m.yaw_error_abs)) * scale, rtol=1e-5)
-    kept = AdaptiveTrainingEnv(8, AdaptiveConfig(survival_bonus=0.5))  # no final value: the bonus stays
+    kept = AdaptiveTrainingEnv(8, AdaptiveConfig(survival_bonus=0.5, survival_bonus_final=None))  # None: the bonus stays
     kept.set_progress(1.0)
     assert all(e.survival_bonus == 0.5 for e, _ in kept.parts)
+    assert AdaptiveConfig().survival_bonus_final == 0.1  # the default fades it, as the shipped policy was trained
 
 
 @pytest.mark.parametrize("value", [-0.1, 11.0, float("nan"), True, "0.1"])

@@ -103,6 +103,12 @@ def test_interface_layout_and_provenance(files, reference, history):
     assert "window_push(s, seen, action);" in c and "position_integral_input(s, obs, seen);" in c
     policy = CPolicy(files["lib"])
     assert (policy.history, policy.input_size, policy.dt_s, policy.has_integral) == (history, input_width(history), DT, True)
+    # The policy file's own integral constants (the shipped adaptive flies R = L = 0.6 m) are the export's.
+    settings = reference.integral_settings
+    for macro, value in (("RADIUS_M", settings.radius_m), ("LIMIT_M", settings.limit_m), ("GAIN", settings.gain_per_s)):
+        assert float(re.search(rf"#define QUADRL_POLICY_POSITION_INTEGRAL_{macro} (\S+)", h).group(1)) == value
+    integral = json.loads(meta["quadrl.position_integral"])
+    assert (integral["radius_m"], integral["limit_m"]) == (settings.radius_m, settings.limit_m)
 
 
 def test_compiles_strictly_and_files_are_byte_identical(files, tmp_path):
@@ -117,7 +123,7 @@ def test_compiles_strictly_and_files_are_byte_identical(files, tmp_path):
 def test_network_matches_pytorch_on_full_rows(files, reference, flights, history):
     """The C network and the ONNX graph's network (a first step: the window is the observation
     K times) against PyTorch, on rows recorded in flight and random ones."""
-    inputs = ActorInputs(flights.obs.shape[1], DT, history=history, integral=True)
+    inputs = ActorInputs(flights.obs.shape[1], DT, history=history, integral=True, settings=reference.integral_settings)
     rows = []
     for obs in flights.obs[:200]:
         rows.append(inputs.rows(obs.astype(np.float64)))
@@ -138,17 +144,17 @@ def test_one_step_at_a_time_as_the_python_inputs(files, reference, flights, hist
     observations and flags are the same bits, the actions and the window's actions within TOLERANCE."""
     policy = CPolicy(files["lib"])
     policy.reset(flights.obs.shape[1])
-    c = shadow_window(reference.actor, history, flights.obs, DT, True, _c_step(policy))
+    c = shadow_window(reference, flights.obs, DT, _c_step(policy))
     controller = OnnxController(files["onnx"])
     controller.reset(flights.obs.shape[1], DT)
-    o = shadow_window(reference.actor, history, flights.obs, DT, True, _onnx_step(controller))
+    o = shadow_window(reference, flights.obs, DT, _onnx_step(controller))
     for result in (c, o):
         assert result["same_observations"] and result["action"] <= TOLERANCE and result["window_action"] <= TOLERANCE
     # The first step's window is the observation K times and actions 0, as in Python.
     policy.reset(4)
     obs = synthetic_observations(1000, seed=1)[:4]
     policy.act(obs)
-    inputs = ActorInputs(4, DT, history=history, integral=True)
+    inputs = ActorInputs(4, DT, history=history, integral=True, settings=reference.integral_settings)
     with torch.no_grad():
         inputs.acted(reference.actor.deterministic(torch.as_tensor(inputs.rows(obs.astype(np.float64)))).numpy())
     window = policy.window()
@@ -181,7 +187,7 @@ def test_another_control_rate(files, reference, history, tmp_path):
     obs = record_flights(reference, tests=4).obs[:150]
     for policy in (built, exported):
         policy.reset(obs.shape[1])
-        result = shadow_window(reference.actor, history, obs, 0.01, True, _c_step(policy))
+        result = shadow_window(reference, obs, 0.01, _c_step(policy))
         assert result["same_observations"] and result["action"] <= TOLERANCE
     with pytest.raises(ValueError, match="40 Hz"):
         OnnxController(files["onnx"]).reset(2, 0.01)

@@ -71,3 +71,42 @@ def test_the_integral_removes_the_steady_state_offset(name):
     assert static["vertical_error_mean"] > 0.02 and integral["vertical_error_mean"] < 0.01, (static, integral)
     assert integral["horizontal_error_mean"] < 0.01 < static["horizontal_error_mean"], (static, integral)
     assert integral["success_rate"] == 1.0
+
+
+def test_a_policy_file_can_record_its_own_constants(tmp_path):
+    """``position_integral`` in a policy file's metadata: the controller integrates with its R, L,
+    K (an offset of 0.45 m, outside the default radius, winds up with R = 0.6); a bad one is one
+    line naming the file and the field, before anything flies."""
+    from quadrl.policy.file import load_policy, save_policy
+    from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
+
+    actor, meta = controllers.load("fully-learned").actor, dict(controllers.load("fully-learned").metadata)
+    kept = {k: v for k, v in meta.items() if k not in ("format", "version", "obs_dim", "act_dim")}
+    wide = IntegralSettings(radius_m=0.6, limit_m=0.6)
+    save_policy(tmp_path / "wide.safetensors", actor, {**kept, "position_integral": wide.to_dict()})
+    controller = LearnedController("fully-learned", tmp_path / "wide.safetensors")
+    assert controller.integral_settings == wide and LearnedController("fully-learned").integral_settings == DEFAULT_INTEGRAL
+    obs = obs_with_error((0.45, 0.0, 0.0))
+    controller.reset(1, 0.025)
+    for _ in range(200):
+        controller.act(obs, None)
+    assert controller.integral.value[0, 0] == 0.6  # wound up to its own limit
+    default = PositionIntegral(1, 0.025)
+    for _ in range(200):
+        default.shift(obs)
+    assert default.value[0, 0] == 0.0  # outside R = 0.3 m nothing winds up
+
+    for bad, says in (({"radius_m": 0.0}, "position_integral.radius_m = 0.0 must be a number in (0, 2]"),
+                      ({"limit_m": "wide"}, "position_integral.limit_m = 'wide'"),
+                      ({"gain_per_s": 20.0}, "position_integral.gain_per_s = 20.0 must be a number in (0, 10]"),
+                      ({"radius": 0.6}, "unknown field(s) ['radius']"), ([0.6], "must be an object")):
+        path = tmp_path / "bad.safetensors"
+        with pytest.raises(ValueError, match="position_integral") as err:
+            save_policy(path, actor, {**kept, "position_integral": bad})
+        assert says in str(err.value) and "\n" not in str(err.value)
+        assert not path.exists()  # never written
+    with pytest.raises(ValueError, match=r"radius_m = 3.0 must be a number in \(0, 2\]"):
+        IntegralSettings(radius_m=3.0)
+    with pytest.raises(ValueError, match="gain_per_s = inf"):
+        IntegralSettings(gain_per_s=float("inf"))
+    assert load_policy(tmp_path / "wide.safetensors")[1]["position_integral"] == wide.to_dict()

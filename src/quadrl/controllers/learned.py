@@ -26,7 +26,7 @@ from quadrl.controllers.velocity_commands import velocity_to_motors
 from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
 from quadrl.policy.inputs import ActorInputs
-from quadrl.policy.integral import PositionIntegral
+from quadrl.policy.integral import IntegralSettings, PositionIntegral
 
 PAPER_LEARNED = ("fully-learned", "fixed", "cascade")
 """The paper's three learned controllers [paper 3.1]."""
@@ -105,6 +105,8 @@ class LearnedController:
         self.history = int(self.metadata.get("history", 0)) if name == "adaptive" else None
         """The adaptive controller's window (control steps); None for the paper's controllers."""
         self.use_integral = bool(integral)
+        self.integral_settings = IntegralSettings.from_metadata(self.metadata, where=f"policy file {path}")
+        """The integral's K, R, L: the policy file's ``position_integral``, else the module's."""
         self.inputs: ActorInputs | None = None
         self.n: int | None = None
 
@@ -116,7 +118,8 @@ class LearnedController:
 
     def reset(self, n: int, dt: float) -> None:
         self.n = n
-        self.inputs = ActorInputs(n, dt, history=self.history, integral=self.use_integral)
+        self.inputs = ActorInputs(n, dt, history=self.history, integral=self.use_integral,
+                                  settings=self.integral_settings)
         if self.pid is not None:
             self.pid.reset(n, dt)
 

@@ -83,8 +83,7 @@ from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT
 from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
 from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, window_rule, window_size
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
-from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M)
+from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 
 __all__ = ["CFLAGS", "CONTROL_DT_S", "CController", "CPolicy", "c_double", "c_float", "c_paths", "compile_shared", "to_c"]
 # CONTROL_DT_S (from quadrl.deploy.policy): the period the cascade's velocity PID and the position
@@ -474,7 +473,7 @@ _DT_CODE = "\n".join(["double quadrl_policy_dt_s(void)", "{", "    return QUADRL
 """``quadrl_policy_dt_s``, defined by every export with a control period."""
 
 
-def _integral_doc(cascade: bool, dt_s: float = CONTROL_DT_S) -> str:
+def _integral_doc(cascade: bool, dt_s: float = CONTROL_DT_S, settings: IntegralSettings = DEFAULT_INTEGRAL) -> str:
     """The header's account of the position integral, from the Python constants."""
     return "\n".join([
         "",
@@ -484,7 +483,7 @@ def _integral_doc(cascade: bool, dt_s: float = CONTROL_DT_S) -> str:
         "    e = obs[0..2] (in double);  if |e| <= R:  I <- I + e * (K * dt);  then I <- clip(I, -L, L)",
         "and the network reads obs with obs[0..2] replaced by (float)(e + I)"
         + (" (the velocity PID reads obs unshifted)." if cascade else "."),
-        f"K = {POSITION_INTEGRAL_GAIN!r} 1/s, R = {POSITION_INTEGRAL_RADIUS_M!r} m, L = {POSITION_INTEGRAL_LIMIT_M!r} m, "
+        f"K = {settings.gain_per_s!r} 1/s, R = {settings.radius_m!r} m, L = {settings.limit_m!r} m, "
         f"dt = QUADRL_POLICY_DT_S ({dt_s!r} s by default:",
         "call quadrl_policy_act at that rate, or compile with -DQUADRL_POLICY_DT_S=<your period>).",
         "The integral holds the vehicle's offset, not the target's: keep it across target changes",
@@ -553,7 +552,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         *([f" * The velocity PID runs at QUADRL_POLICY_DT_S ({'1/40 s' if policy.dt_s == CONTROL_DT_S else f'{policy.dt_s!r} s'}) and needs the target yaw: call",
            " * quadrl_policy_act_target(s, obs, target_yaw, action); quadrl_policy_act assumes target yaw 0."]
           if cascade else []),
-        *(_comment_lines(_integral_doc(cascade, policy.dt_s)) if integral else []),
+        *(_comment_lines(_integral_doc(cascade, policy.dt_s, policy.integral_settings)) if integral else []),
         *(_comment_lines(_window_doc(policy)) if history is not None else []),
         " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
         " *",
@@ -579,9 +578,9 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            f"#define QUADRL_POLICY_PERIOD_SCALE_S {c_double(PERIOD_SCALE_S)} /* the period enters as dt / 25 ms */"]
           if history is not None else []),
         *(["/* The position integral's constants (quadrl.policy.integral); see above. */",
-           f"#define QUADRL_POLICY_POSITION_INTEGRAL_GAIN {c_double(POSITION_INTEGRAL_GAIN)} /* K (1/s) */",
-           f"#define QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M {c_double(POSITION_INTEGRAL_RADIUS_M)} /* R (m) */",
-           f"#define QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M {c_double(POSITION_INTEGRAL_LIMIT_M)} /* L (m) */"]
+           f"#define QUADRL_POLICY_POSITION_INTEGRAL_GAIN {c_double(policy.integral_settings.gain_per_s)} /* K (1/s) */",
+           f"#define QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M {c_double(policy.integral_settings.radius_m)} /* R (m) */",
+           f"#define QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M {c_double(policy.integral_settings.limit_m)} /* L (m) */"]
           if integral else []),
         "",
         "typedef struct {",

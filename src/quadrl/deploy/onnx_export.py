@@ -69,8 +69,7 @@ from quadrl.controllers.base import Targets, check_observations
 from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, integral_constants, integral_rule,
                                   window_constants, window_period, window_rule, window_size)
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH
-from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M)
+from quadrl.policy.integral import IntegralSettings
 
 OPSET = 17
 """ONNX operator set [chosen: Gemm-13, Relu-14, Tanh-13 and Clip-13 are all in it; onnxruntime >= 1.13 runs it]."""
@@ -88,7 +87,7 @@ WINDOW_INPUT, WINDOW_OUTPUT = "window", "window_out"
 WINDOW_KEY = "quadrl.history_window"
 
 
-def _integral_nodes(helper, numpy_helper, dt_s: float) -> tuple[list, list, str]:
+def _integral_nodes(helper, numpy_helper, dt_s: float, settings: IntegralSettings) -> tuple[list, list, str]:
     """Nodes and initializers that step the position integral (``STATE_INPUT`` -> ``STATE_OUTPUT``)
     and build the network's input, ``obs`` with ``e`` replaced by ``float32(e + I')``; returns
     (nodes, initializers, input name). The double arithmetic is numpy's (PositionIntegral.shift):
@@ -103,10 +102,10 @@ def _integral_nodes(helper, numpy_helper, dt_s: float) -> tuple[list, list, str]
         const("integral.axes", [1], np.int64), const("integral.e_starts", [0], np.int64),
         const("integral.e_ends", [3], np.int64), const("integral.rest_starts", [3], np.int64),
         const("integral.rest_ends", [OBS_SIZE], np.int64), const("integral.split", [1, 1, 1], np.int64),
-        const("integral.radius_m", POSITION_INTEGRAL_RADIUS_M),
-        const("integral.gain_dt", POSITION_INTEGRAL_GAIN * dt_s),
-        const("integral.zero", 0.0), const("integral.min", -POSITION_INTEGRAL_LIMIT_M),
-        const("integral.max", POSITION_INTEGRAL_LIMIT_M),
+        const("integral.radius_m", settings.radius_m),
+        const("integral.gain_dt", settings.gain_per_s * dt_s),
+        const("integral.zero", 0.0), const("integral.min", -settings.limit_m),
+        const("integral.max", settings.limit_m),
     ]
     n = helper.make_node
     nodes = [
@@ -197,7 +196,7 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
     nodes, initializers = [], []
     current = INPUT
     if policy.integral:
-        nodes, initializers, current = _integral_nodes(helper, numpy_helper, policy.dt_s)
+        nodes, initializers, current = _integral_nodes(helper, numpy_helper, policy.dt_s, policy.integral_settings)
     windowed = policy.history is not None and policy.history > 0
     if policy.history is not None:
         seen = current
@@ -235,7 +234,7 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         doc = (f"quadrl {policy.controller} policy with its position integral: obs [N, 12] float32 and {STATE_INPUT} "
                f"[N, 3] float64 (the integral I after the previous step; zeros at the start of a flight) -> action "
                f"[N, 4] float32 and {STATE_OUTPUT} [N, 3] float64 (feed it back as {STATE_INPUT} at the next step; one "
-               f"step every {policy.dt_s!r} s). Integral: {integral_rule(policy.dt_s)} (SPEC 3, 9)")
+               f"step every {policy.dt_s!r} s). Integral: {integral_rule(policy.dt_s, policy.integral_settings)} (SPEC 3, 9)")
     if policy.history is not None:
         size = window_size(policy.history)
         if windowed:
@@ -254,7 +253,8 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         props[GAINS_KEY] = json.dumps(policy.velocity_gains.to_dict(), sort_keys=True)
         props[RATE_KEY] = rate
     if policy.integral:
-        props[INTEGRAL_KEY] = json.dumps({**integral_constants(policy.dt_s), "input": STATE_INPUT, "output": STATE_OUTPUT},
+        props[INTEGRAL_KEY] = json.dumps({**integral_constants(policy.dt_s, policy.integral_settings),
+                                          "input": STATE_INPUT, "output": STATE_OUTPUT},
                                          sort_keys=True)
         props[RATE_KEY] = rate
     if policy.history is not None:

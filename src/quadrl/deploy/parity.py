@@ -164,10 +164,11 @@ def adopt_window(inputs: ActorInputs, state: np.ndarray) -> None:
     window.actions[:] = state[:, k * OBS_WIDTH : k * (OBS_WIDTH + ACT_WIDTH)].reshape(n, k, ACT_WIDTH)
 
 
-def shadow_window(actor, history: int, obs_steps: np.ndarray, dt: float, integral: bool, export_step) -> dict:
-    """Fly an adaptive export and the Python inputs (:class:`~quadrl.policy.inputs.ActorInputs`
-    and the actor) side by side over ``obs_steps`` ``(T, N, 12)`` from a reset, the Python side
-    adopting the export's window after every step. ``export_step(obs)`` is one step of the
+def shadow_window(reference, obs_steps: np.ndarray, dt: float, export_step) -> dict:
+    """Fly an adaptive export and its Python controller ``reference`` (a
+    :class:`~quadrl.controllers.learned.LearnedController`: its actor, window, integral and the
+    integral's settings) side by side over ``obs_steps`` ``(T, N, 12)`` from a reset, the Python
+    side adopting the export's window after every step. ``export_step(obs)`` is one step of the
     export from its own state: ``(action (N, 4), window after the step (N, 16 K + 1))``.
 
     Returns the largest action difference, the largest difference of the window's actions, and
@@ -175,12 +176,13 @@ def shadow_window(actor, history: int, obs_steps: np.ndarray, dt: float, integra
     from quadrl.controllers.learned import blocked_deterministic
 
     n = obs_steps.shape[1]
-    inputs = ActorInputs(n, dt, history=history, integral=integral)
+    reference.reset(n, dt)
+    inputs = reference.inputs
     worst_action = worst_window_action = 0.0
     same_observations = True
-    split = history * OBS_WIDTH
+    split = reference.history * OBS_WIDTH
     for obs in obs_steps:
-        expected = blocked_deterministic(actor, inputs.rows(np.asarray(obs, np.float64)))
+        expected = blocked_deterministic(reference.actor, inputs.rows(np.asarray(obs, np.float64)))
         inputs.acted(expected)
         got, window = export_step(obs)
         mine = window_state(inputs)

@@ -34,8 +34,7 @@ from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
 from quadrl.deploy.formats import EXPORTABLE
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width
-from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M)
+from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 
 OBS_SIZE = 12  # [SPEC 3]
 CONTROL_DT_S = 1.0 / 40.0
@@ -57,23 +56,24 @@ OBSERVATION_MEANING = (
 )
 
 
-def integral_rule(dt_s: float = CONTROL_DT_S) -> str:
-    """The position integral as the exports compute it, in words, with the constants of
-    :mod:`quadrl.policy.integral` (as :class:`~quadrl.policy.integral.PositionIntegral`)."""
+def integral_rule(dt_s: float = CONTROL_DT_S, settings: IntegralSettings = DEFAULT_INTEGRAL) -> str:
+    """The position integral as the exports compute it, in words, with its constants (those of
+    :mod:`quadrl.policy.integral` unless the policy records others; as
+    :class:`~quadrl.policy.integral.PositionIntegral`)."""
     return (f"I = (0, 0, 0) (m, world axes) at the start of every flight; at every control step, before the "
             f"network reads the observation: e = obs[0:3] (the position error as given, after its 1 m clip), "
             f"in float64; if |e| <= R: I <- I + e * (K * dt); then each entry I <- clip(I, -L, L); the network "
             f"reads obs with obs[0:3] replaced by float32(e + I) (the cascade's velocity PID reads the unshifted "
-            f"obs). K = {POSITION_INTEGRAL_GAIN!r} 1/s, R = {POSITION_INTEGRAL_RADIUS_M!r} m, "
-            f"L = {POSITION_INTEGRAL_LIMIT_M!r} m, dt = the control period ({dt_s!r} s), |e| = sqrt((e_x^2 + e_y^2) "
+            f"obs). K = {settings.gain_per_s!r} 1/s, R = {settings.radius_m!r} m, "
+            f"L = {settings.limit_m!r} m, dt = the control period ({dt_s!r} s), |e| = sqrt((e_x^2 + e_y^2) "
             f"+ e_z^2) (quadrl.policy.integral.PositionIntegral)")
 
 
-def integral_constants(dt_s: float = CONTROL_DT_S) -> dict:
+def integral_constants(dt_s: float = CONTROL_DT_S, settings: IntegralSettings = DEFAULT_INTEGRAL) -> dict:
     """The position integral's constants and rule, as the exports' metadata records them."""
-    return {"enabled": True, "gain_per_s": POSITION_INTEGRAL_GAIN, "radius_m": POSITION_INTEGRAL_RADIUS_M,
-            "limit_m": POSITION_INTEGRAL_LIMIT_M, "dt_s": dt_s, "precision": "float64",
-            "rule": integral_rule(dt_s)}
+    return {"enabled": True, "gain_per_s": settings.gain_per_s, "radius_m": settings.radius_m,
+            "limit_m": settings.limit_m, "dt_s": dt_s, "precision": "float64",
+            "rule": integral_rule(dt_s, settings)}
 
 
 def window_size(history: int) -> int:
@@ -141,6 +141,8 @@ class ExportedPolicy:
     dt_s: float = CONTROL_DT_S
     """The control period the export's state is stepped with (the integral, the cascade's PID,
     the window's period entry) [SPEC 5: 40 Hz by default]."""
+    integral_settings: IntegralSettings = DEFAULT_INTEGRAL
+    """The integral's K, R, L: the policy file's, else the module's."""
 
     @property
     def input_size(self) -> int:
@@ -282,7 +284,7 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
     if gains is not None:
         provenance["velocity_gains"] = gains.to_dict()
     if learned.use_integral:
-        provenance["position_integral"] = integral_constants(dt_s)
+        provenance["position_integral"] = integral_constants(dt_s, learned.integral_settings)
     if learned.history is not None:
         provenance["history_window"] = window_constants(learned.history, dt_s)
     if stepped:
@@ -292,4 +294,4 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
                          "control period; leave control_hz out")
     width = OBS_SIZE if learned.history is None else input_width(learned.history)
     return ExportedPolicy(controller, layers_of(learned.actor, width), gains, provenance, learned.use_integral,
-                          learned.history, dt_s)
+                          learned.history, dt_s, learned.integral_settings)

@@ -6,7 +6,12 @@ selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training c
 ``NAME.runs.csv`` those of every run it was selected from.
 
     .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
+        [--integral-radius R] [--integral-limit L] [--integral-gain K]
     .venv/bin/python -m quadrl.pipeline.ship NAME --reselect --selection SELECTION_JSON --command "..."
+
+``--integral-*`` ship the policy with its own position-integral constants
+(:class:`quadrl.policy.integral.IntegralSettings`, recorded in the policy file's metadata, so
+every loader and export flies them); the tensors stay the run's.
 
 The curves come from the selection's ``runs`` folders where it lists them
 (``python -m quadrl.pipeline.selection``), else from its policies' folders.
@@ -21,22 +26,29 @@ import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-from quadrl.controllers.learned import LEARNED, shipped_policy_path
+from quadrl.controllers.learned import LEARNED, load_actor, shipped_policy_path
 from quadrl.io import git_commit, write_csv, write_json
 from quadrl.policy.file import load_policy
+from quadrl.policy.integral import IntegralSettings
 from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
 
 
-def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None) -> Path:
+def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None,
+         integral: IntegralSettings | None = None) -> Path:
+    """Ship ``run_dir``'s policy as ``name``; ``integral``: the position-integral constants it
+    flies with (written into the shipped policy file's metadata; None: the file as trained)."""
     run_dir = Path(run_dir)
     policy = run_dir / POLICY
     if not policy.exists():
         raise ValueError(f"{policy} does not exist: the run has not finished")
-    _, saved = load_policy(policy, name)
+    tensors, saved = load_policy(policy, name)
     state, config = load_checkpoint(run_dir / CHECKPOINT)
     target = shipped_policy_path(name)
     target.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(policy, target)
+    if integral is None:
+        shutil.copyfile(policy, target)
+    else:
+        _save_with_integral(tensors, saved, integral, target)
     with open(run_dir / "metrics.csv", newline="") as f:
         curve = list(csv.DictReader(f))
     meta = {
@@ -48,10 +60,24 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     }
     if config.adaptive is not None:  # its window and its training distribution, as trained
         meta["adaptive"] = config.adaptive.to_dict()
+    if integral is not None:
+        meta["position_integral"] = integral.to_dict()
     write_json(target.with_suffix(".json"), meta)
     shutil.copyfile(run_dir / "metrics.csv", target.with_suffix(".metrics.csv"))
     write_csv(target.with_suffix(".runs.csv"), runs_metrics(_run_dirs(run_dir, selection)))
     return target
+
+
+def _save_with_integral(tensors: dict, metadata: dict, integral: IntegralSettings, target: Path) -> None:
+    """The run's actor and metadata, with ``position_integral`` added, as ``target``."""
+    from quadrl.policy.actor import Actor
+    from quadrl.policy.file import ACT_DIM, save_policy
+
+    actor = Actor(metadata["obs_dim"], ACT_DIM, tuple(metadata["hidden"]))
+    actor.load_state_dict(tensors)
+    kept = {k: v for k, v in metadata.items() if k not in ("format", "version", "obs_dim", "act_dim")}
+    save_policy(target, actor, {**kept, "position_integral": integral.to_dict()})
+    load_actor(target, metadata["controller"])  # reads back
 
 
 def reselect(name: str, selection: dict, command: str) -> Path:
@@ -104,15 +130,23 @@ def main() -> None:
     parser.add_argument("--reselect", action="store_true", help="the selection chose the shipped policy again: keep it "
                         "and record the new selection and every run's curve")
     parser.add_argument("--selection", default=None, help="selection.json of a multi-run training (RUN_DIR: the selected run)")
+    for field, what in (("radius", "R (m)"), ("limit", "L (m)"), ("gain", "K (1/s)")):
+        parser.add_argument(f"--integral-{field}", type=float, default=None,
+                            help=f"fly the policy with the position integral's {what} instead of quadrl.policy.integral's")
     args = parser.parse_args()
     if args.reselect == (args.run_dir is not None) or (args.reselect and not args.selection):
         parser.error("give RUN_DIR to ship a run, or --reselect with --selection (and no RUN_DIR)")
     try:
         selection = json.loads(Path(args.selection).read_text()) if args.selection else None
+        given = {f"{k}_{unit}": v for k, unit, v in (("radius", "m", args.integral_radius), ("limit", "m", args.integral_limit),
+                                                    ("gain", "per_s", args.integral_gain)) if v is not None}
+        if given and args.reselect:
+            parser.error("--integral-* ship a run (RUN_DIR), not with --reselect")
+        integral = IntegralSettings(**given) if given else None
         if args.reselect:
             print(reselect(args.name, selection, args.command))
         else:
-            print(ship(args.run_dir, args.name, args.command, selection))
+            print(ship(args.run_dir, args.name, args.command, selection, integral))
     except (ValueError, OSError) as err:  # an unfinished run, a foreign policy, a missing file: one line
         parser.exit(2, f"ship: {err}\n")
 

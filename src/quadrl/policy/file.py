@@ -187,6 +187,10 @@ def _check(path: Path, state: dict, meta: Any) -> None:
         obs_dim = expected_obs_dim(meta)
     except ValueError as e:
         raise _fail(path, f"has an adaptive window that is not one ({e})") from None
+    if "position_integral" in meta:  # the integral constants this policy flies with (quadrl.policy.integral)
+        from quadrl.policy.integral import IntegralSettings
+
+        IntegralSettings.from_metadata(meta, where=f"policy file {path}")
     if (meta.get("obs_dim"), meta.get("act_dim")) != (obs_dim, ACT_DIM):
         raise _fail(path, f"maps {meta.get('obs_dim')!r} observations to {meta.get('act_dim')!r} actions, not {obs_dim} to {ACT_DIM}")
     expected = actor_shapes(hidden, obs_dim)

@@ -14,18 +14,20 @@ from __future__ import annotations
 import numpy as np
 
 from quadrl.policy.history import HistoryWindow
-from quadrl.policy.integral import PositionIntegral
+from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings, PositionIntegral
 
 
 class ActorInputs:
     """The actor's input rows for ``n`` vehicles flying together from their first step.
 
     ``history``: the adaptive controller's window (control steps), None for the paper's
-    single-observation policies. ``integral``: shift the position error by its integral."""
+    single-observation policies. ``integral``: shift the position error by its integral, with
+    ``settings`` (the policy's K, R, L)."""
 
-    def __init__(self, n: int, dt: float, *, history: int | None, integral: bool):
+    def __init__(self, n: int, dt: float, *, history: int | None, integral: bool,
+                 settings: IntegralSettings = DEFAULT_INTEGRAL):
         self.n = int(n)
-        self.integral = PositionIntegral(self.n, dt) if integral else None
+        self.integral = PositionIntegral(self.n, dt, settings) if integral else None
         self.window = HistoryWindow(self.n, history, dt) if history is not None else None
         self._first = True
         self._seen: np.ndarray | None = None

@@ -20,11 +20,18 @@ winding it up (conditional integration). The integral survives target changes: i
 vehicle's offset, which does not depend on the target.
 
 What it buys, and K, R, L, were measured, not assumed: README "Learned controllers".
+
+A policy may fly with other constants: its file's metadata can hold ``position_integral``
+(:class:`IntegralSettings`: ``gain_per_s``, ``radius_m``, ``limit_m``), which
+:class:`~quadrl.controllers.learned.LearnedController` and the exports then use. The shipped
+adaptive controller does (README "Adaptive controller": its resting offset on the paper's
+vehicles lies beyond R = 0.3 m, so the integral never engaged there).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -41,17 +48,65 @@ POSITION_INTEGRAL_LIMIT_M = 0.3
 """L: each entry of the integral is clipped to [-L, L] (m) [chosen: twice the largest static offset measured]."""
 
 
+SETTING_RANGES = {"gain_per_s": (0.0, 10.0), "radius_m": (0.0, 2.0), "limit_m": (0.0, 2.0)}
+"""Allowed values of :class:`IntegralSettings` (each > lo and <= hi) [chosen: a gain above 10 1/s
+is faster than the learned loop it trims; the error is clipped to 1 m, so a radius past 2 m is
+"always"]."""
+
+
+@dataclass(frozen=True)
+class IntegralSettings:
+    """The position integral's constants K, R, L (the module's by default)."""
+
+    gain_per_s: float = POSITION_INTEGRAL_GAIN
+    radius_m: float = POSITION_INTEGRAL_RADIUS_M
+    limit_m: float = POSITION_INTEGRAL_LIMIT_M
+
+    def __post_init__(self):
+        for name, (lo, hi) in SETTING_RANGES.items():
+            value = getattr(self, name)
+            if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
+                    or not math.isfinite(value) or not lo < value <= hi):
+                raise ValueError(f"position_integral.{name} = {value!r} must be a number in ({lo:g}, {hi:g}]")
+            object.__setattr__(self, name, float(value))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_metadata(cls, metadata: dict, where: str = "policy metadata") -> "IntegralSettings":
+        """The settings a policy file's metadata records (``position_integral``), else the
+        defaults; one line naming the file and the field for anything else."""
+        saved = metadata.get("position_integral")
+        if saved is None:
+            return DEFAULT_INTEGRAL
+        if not isinstance(saved, dict):
+            raise ValueError(f"{where}: position_integral must be an object of {sorted(SETTING_RANGES)}, not {saved!r}")
+        unknown = sorted(set(saved) - set(SETTING_RANGES))
+        if unknown:
+            raise ValueError(f"{where}: position_integral has unknown field(s) {unknown}; known: {sorted(SETTING_RANGES)}")
+        try:
+            return cls(**saved)
+        except ValueError as err:
+            raise ValueError(f"{where}: {err}") from None
+
+
+DEFAULT_INTEGRAL = IntegralSettings()
+"""K, R, L of the module: every policy whose file records no others."""
+
+
 class PositionIntegral:
     """The integral of the observed position error of ``N`` vehicles, and the shifted observation."""
 
-    __slots__ = ("value", "dt")
+    __slots__ = ("value", "dt", "settings")
 
-    def __init__(self, n: int, dt: float):
+    def __init__(self, n: int, dt: float, settings: IntegralSettings = DEFAULT_INTEGRAL):
         if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
             raise ValueError(f"control period dt = {dt!r} must be a positive number of seconds")
         self.value = np.zeros((n, 3))
         """``(N, 3)``: the integral (m), world axes as ``e``."""
         self.dt = float(dt)
+        self.settings = settings
 
     def reset(self, index=None) -> None:
         """Zero every vehicle's integral, or those at ``index``."""
@@ -66,9 +121,10 @@ class PositionIntegral:
         e = obs[:, E_POS]
         # |e|^2 summed as ((x^2 + y^2) + z^2), the order the C and ONNX exports use, so that all
         # three decide "within R" alike to the last bit (numpy's SIMD sums may pair otherwise).
-        near = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]) <= POSITION_INTEGRAL_RADIUS_M
-        self.value += np.where(near[:, None], e * (POSITION_INTEGRAL_GAIN * self.dt), 0.0)
-        np.clip(self.value, -POSITION_INTEGRAL_LIMIT_M, POSITION_INTEGRAL_LIMIT_M, out=self.value)
+        k = self.settings
+        near = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]) <= k.radius_m
+        self.value += np.where(near[:, None], e * (k.gain_per_s * self.dt), 0.0)
+        np.clip(self.value, -k.limit_m, k.limit_m, out=self.value)
         shifted = obs.astype(np.float32)
         shifted[:, E_POS] = (e + self.value).astype(np.float32)
         return shifted

@@ -117,12 +117,13 @@ class AdaptiveConfig:
     """Reward per 50 ms of flight beside the paper's step penalty [chosen]: with the disturbances
     drawn here the first policies fly badly, and without a bonus crashing early (-80 once) was
     worth more to them than flying on (both trial runs without it collapsed to crashes)."""
-    survival_bonus_final: float | None = None
+    survival_bonus_final: float | None = 0.1
     """The survival bonus at the end of the budget, or None to keep ``survival_bonus`` throughout
-    [chosen: None, as the shipped policy was trained]. Given, the bonus moves linearly from
-    ``survival_bonus`` at the curriculum's end to this value at the budget's end: the bonus keeps
-    the first policies flying, but 0.5 per 50 ms is 50 times the step penalty 1 cm from the
-    target, so the critics' values are large beside the differences precision makes."""
+    [chosen: 0.1, as the shipped policy was trained; None until round 4]. The bonus moves linearly
+    from ``survival_bonus`` at the curriculum's end to this value at the budget's end: the bonus
+    keeps the first policies flying, but 0.5 per 50 ms is 50 times the step penalty 1 cm from the
+    target, so the critics' values are large beside the differences precision makes (measured,
+    README "Adaptive controller": with the fade agile-payload went from 32-36% to 100%)."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
     integral: bool = False

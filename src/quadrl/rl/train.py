@@ -398,7 +398,9 @@ def config_from_dict(saved: dict) -> TrainConfig:
     sac = dict(saved["sac"])
     sac["hidden"] = tuple(sac["hidden"])
     known = {f.name for f in fields(TrainConfig)}
-    adaptive = AdaptiveConfig.from_dict(saved["adaptive"]) if saved.get("adaptive") is not None else None
+    # A checkpoint from before survival_bonus_final existed trained without the fade: resume it so.
+    adaptive = (AdaptiveConfig.from_dict({"survival_bonus_final": None, **saved["adaptive"]})
+                if saved.get("adaptive") is not None else None)
     return TrainConfig(**{**{k: v for k, v in saved.items() if k in known}, "sac": SACConfig(**sac), "adaptive": adaptive})
 
 
