@@ -288,3 +288,18 @@ def test_resume_with_a_larger_budget_trains_on_as_if_it_had_been_the_budget(tmp_
         train(replace(longer, sac=replace(TINY, episodes=4)), tmp_path / "b", resume=True, progress=False)
     with pytest.raises(ValueError, match="only a larger budget"):
         train(replace(longer, sac=replace(TINY, actor_lr=1e-3)), tmp_path / "b", resume=True, progress=False)
+
+
+def test_an_adaptive_checkpoint_from_before_the_fade_resumes_without_it():
+    """``survival_bonus_final`` came after the first adaptive runs: their checkpoints lack it and
+    resume as they were trained (no fade), while a new run fades to the default 0.1."""
+    from dataclasses import asdict
+
+    from quadrl.rl.adaptive import AdaptiveConfig
+    from quadrl.rl.train import TrainConfig, config_from_dict
+
+    saved = asdict(TrainConfig(controller="adaptive", sac=SACConfig(num_envs=2), adaptive=AdaptiveConfig()))
+    saved["adaptive"] = AdaptiveConfig().to_dict()
+    assert config_from_dict(saved).adaptive.survival_bonus_final == 0.1
+    del saved["adaptive"]["survival_bonus_final"]
+    assert config_from_dict(saved).adaptive.survival_bonus_final is None

@@ -50,8 +50,8 @@ POSITION_INTEGRAL_LIMIT_M = 0.3
 
 SETTING_RANGES = {"gain_per_s": (0.0, 10.0), "radius_m": (0.0, 2.0), "limit_m": (0.0, 2.0)}
 """Allowed values of :class:`IntegralSettings` (each > lo and <= hi) [chosen: a gain above 10 1/s
-is faster than the learned loop it trims; the error is clipped to 1 m, so a radius past 2 m is
-"always"]."""
+is faster than the learned loop it trims; the error is clipped to 1 m, so from 1 m on the radius
+means "always"]."""
 
 
 @dataclass(frozen=True)
