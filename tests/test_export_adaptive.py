@@ -27,10 +27,10 @@ from quadrl.deploy.c_export import CFLAGS, CController, CPolicy, compile_shared,
 from quadrl.deploy.onnx_export import (RATE_KEY, WINDOW_INPUT, WINDOW_KEY, WINDOW_OUTPUT, OnnxController,
                                        onnx_metadata, to_onnx)
 from quadrl.deploy.parity import record_flights, shadow_window, synthetic_observations, window_state
-from quadrl.deploy.policy import ExportedPolicy, layers_of, read_policy, window_period
+from quadrl.deploy.policy import ExportedPolicy, layers_of, read_policy
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 from quadrl.policy.actor import Actor
-from quadrl.policy.history import PERIOD_SCALE_S, input_width
+from quadrl.policy.history import PERIOD_SCALE_S, input_width, period_entry
 from quadrl.policy.inputs import ActorInputs
 
 TOLERANCE = 1e-5
@@ -140,7 +140,7 @@ def test_network_matches_pytorch_on_full_rows(files, reference, flights, history
 
 
 def test_one_step_at_a_time_as_the_python_inputs(files, reference, flights, history):
-    """Over 8 recorded payload flights (714 steps), each step from the same window: the window's
+    """Over 8 recorded payload flights (about 500 steps), each step from the same window: the window's
     observations and flags are the same bits, the actions and the window's actions within TOLERANCE."""
     policy = CPolicy(files["lib"])
     policy.reset(flights.obs.shape[1])
@@ -164,7 +164,7 @@ def test_one_step_at_a_time_as_the_python_inputs(files, reference, flights, hist
 
 @pytest.mark.parametrize("runtime", ["onnx", "c"])
 def test_closed_loop_same_results_on_payload_courses(files, reference, runtime):
-    tests = 100 if runtime == "onnx" else 40
+    tests = 100
     config = EvaluationConfig(task="payload", successes=tests, max_tests=tests)
     expected, _ = fly_batch(reference, config, 0, tests)
     exported = OnnxController(files["onnx"]) if runtime == "onnx" else CController(files["lib"], "adaptive")
@@ -179,7 +179,7 @@ def test_another_control_rate(files, reference, history, tmp_path):
     another rate, and fly the agile set at 100 Hz as the Python controller does."""
     fast_onnx = export("adaptive", "onnx", tmp_path / "fast.onnx", control_hz=100)[0]
     meta = onnx_metadata(fast_onnx)
-    assert meta[RATE_KEY] == "100.0" and json.loads(meta[WINDOW_KEY])["period"] == float(window_period(0.01))
+    assert meta[RATE_KEY] == "100.0" and json.loads(meta[WINDOW_KEY])["period"] == float(period_entry(0.01))
     built = CPolicy(compile_shared(files["c"], tmp_path / "lib100.so", (*CFLAGS, "-DQUADRL_POLICY_DT_S=0.01")))
     fast_source, _ = export("adaptive", "c", tmp_path / "fast.c", control_hz=100)
     exported = CPolicy(compile_shared(fast_source, tmp_path / "libfast.so"))

@@ -67,8 +67,8 @@ import numpy as np
 from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, integral_constants, integral_rule,
-                                  window_constants, window_period, window_rule, window_size)
-from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH
+                                  window_constants, window_rule, window_size)
+from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, period_entry
 from quadrl.policy.integral import IntegralSettings
 
 OPSET = 17
@@ -141,7 +141,7 @@ def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str) ->
     n = helper.make_node
     k, obs_end, act_end = history, history * OBS_WIDTH, history * (OBS_WIDTH + ACT_WIDTH)
     initializers = [const("window.first", [0]), const("window.one", [1]), const("window.axes", [1]),
-                    numpy_helper.from_array(window_period(dt_s).reshape(1, 1), "window.period")]
+                    numpy_helper.from_array(period_entry(dt_s).reshape(1, 1), "window.period")]
     nodes = [  # the period as an [N, 1] column (Concat does not broadcast)
         n("Shape", [seen], ["window.seen_shape"], name="window.seen_shape"),
         n("Slice", ["window.seen_shape", "window.first", "window.one"], ["window.rows"], name="window.rows"),

@@ -151,7 +151,7 @@ def window_state(inputs: ActorInputs) -> np.ndarray:
     """The window of ``inputs`` in the exports' layout ``(N, 16 K + 1)`` float32 (the ONNX
     ``window`` state, C's ``quadrl_policy_window``): observations, actions, the started flag."""
     window = inputs.window
-    started = np.full((inputs.n, 1), 0.0 if inputs._first else 1.0, np.float32)
+    started = np.full((inputs.n, 1), 1.0 if inputs.started else 0.0, np.float32)
     return np.concatenate([window.observations.reshape(inputs.n, -1), window.actions.reshape(inputs.n, -1), started], axis=1)
 
 

@@ -33,7 +33,7 @@ import numpy as np
 from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
 from quadrl.deploy.formats import EXPORTABLE
-from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width
+from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width, period_entry
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 
 OBS_SIZE = 12  # [SPEC 3]
@@ -83,18 +83,12 @@ def window_size(history: int) -> int:
     return history * (OBS_WIDTH + ACT_WIDTH) + 1 if history > 0 else 0
 
 
-def window_period(dt_s: float) -> np.float32:
-    """The period entry of the adaptive network's input, as :class:`~quadrl.policy.history.HistoryWindow`
-    computes it: ``float32(dt / 25 ms)``, the division in double."""
-    return np.float32(dt_s / PERIOD_SCALE_S)
-
-
 def window_rule(history: int, dt_s: float = CONTROL_DT_S) -> str:
     """The adaptive network's input and its window state, in words (as
     :class:`~quadrl.policy.history.HistoryWindow` and :class:`~quadrl.policy.inputs.ActorInputs`)."""
     k, width = history, input_width(history)
     seen = "o = the observation as the network reads it (obs, with obs[0:3] shifted by the position integral where the export carries it)"
-    period = (f"the last entry is float32(dt / {PERIOD_SCALE_S!r} s) = {float(window_period(dt_s))!r} (dt = {dt_s!r} s, "
+    period = (f"the last entry is float32(dt / {PERIOD_SCALE_S!r} s) = {float(period_entry(dt_s))!r} (dt = {dt_s!r} s, "
               f"the control period)")
     if k == 0:
         return f"the network reads {width} values: {seen}, then the period; {period}; no window (K = 0)"
@@ -107,7 +101,7 @@ def window_rule(history: int, dt_s: float = CONTROL_DT_S) -> str:
 def window_constants(history: int, dt_s: float = CONTROL_DT_S) -> dict:
     """The window's layout and rule, as the exports' metadata records them."""
     return {"history": history, "input_size": input_width(history), "state_size": window_size(history),
-            "period": float(window_period(dt_s)), "period_scale_s": PERIOD_SCALE_S, "dt_s": dt_s,
+            "period": float(period_entry(dt_s)), "period_scale_s": PERIOD_SCALE_S, "dt_s": dt_s,
             "rule": window_rule(history, dt_s)}
 
 

@@ -41,14 +41,14 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     policy = run_dir / POLICY
     if not policy.exists():
         raise ValueError(f"{policy} does not exist: the run has not finished")
-    tensors, saved = load_policy(policy, name)
+    _, saved = load_policy(policy, name)
     state, config = load_checkpoint(run_dir / CHECKPOINT)
     target = shipped_policy_path(name)
     target.parent.mkdir(parents=True, exist_ok=True)
     if integral is None:
         shutil.copyfile(policy, target)
     else:
-        _save_with_integral(tensors, saved, integral, target)
+        _save_with_integral(policy, name, integral, target)
     with open(run_dir / "metrics.csv", newline="") as f:
         curve = list(csv.DictReader(f))
     meta = {
@@ -68,16 +68,14 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     return target
 
 
-def _save_with_integral(tensors: dict, metadata: dict, integral: IntegralSettings, target: Path) -> None:
-    """The run's actor and metadata, with ``position_integral`` added, as ``target``."""
-    from quadrl.policy.actor import Actor
-    from quadrl.policy.file import ACT_DIM, save_policy
+def _save_with_integral(policy: Path, name: str, integral: IntegralSettings, target: Path) -> None:
+    """``policy``'s actor and metadata, with ``position_integral`` added, as ``target`` (save_policy
+    refuses to write a file load_policy would not read)."""
+    from quadrl.policy.file import save_policy
 
-    actor = Actor(metadata["obs_dim"], ACT_DIM, tuple(metadata["hidden"]))
-    actor.load_state_dict(tensors)
-    kept = {k: v for k, v in metadata.items() if k not in ("format", "version", "obs_dim", "act_dim")}
+    actor, metadata = load_actor(policy, name)
+    kept = {k: v for k, v in metadata.items() if k not in ("format", "version")}
     save_policy(target, actor, {**kept, "position_integral": integral.to_dict()})
-    load_actor(target, metadata["controller"])  # reads back
 
 
 def reselect(name: str, selection: dict, command: str) -> Path:

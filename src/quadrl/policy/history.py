@@ -49,6 +49,12 @@ def check_history(history) -> int:
     return int(history)
 
 
+def period_entry(dt: float) -> np.float32:
+    """The input row's last entry for a control period ``dt`` (s): ``float32(dt / 25 ms)``, the
+    division in double (the exports compute it the same way)."""
+    return np.float32(dt / PERIOD_SCALE_S)
+
+
 def input_width(history: int) -> int:
     """Width of the adaptive actor's input for a window of ``history`` steps."""
     return OBS_WIDTH + check_history(history) * (OBS_WIDTH + ACT_WIDTH) + 1
@@ -62,7 +68,7 @@ class HistoryWindow:
         self.history = check_history(history)
         if not (np.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt = {dt!r} s must be finite and > 0")
-        self.period = np.float32(dt / PERIOD_SCALE_S)
+        self.period = period_entry(dt)
         self.observations = np.zeros((self.n, self.history, OBS_WIDTH), np.float32)
         self.actions = np.zeros((self.n, self.history, ACT_WIDTH), np.float32)
 

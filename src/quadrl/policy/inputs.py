@@ -32,6 +32,11 @@ class ActorInputs:
         self._first = True
         self._seen: np.ndarray | None = None
 
+    @property
+    def started(self) -> bool:
+        """Whether these flights took a step since they began (the window then holds their past)."""
+        return not self._first
+
     def rows(self, obs: np.ndarray) -> np.ndarray:
         """The rows the actor reads for the observations ``obs`` ``(n, 12)`` of this step; call
         :meth:`acted` with its action before the next step."""
