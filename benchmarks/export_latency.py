@@ -20,7 +20,9 @@ with by default (``--no-integral``: the network alone, the paper's controller): 
 which steps the integral in its state; one more C row is the ``-march=native`` build with
 ``-DQUADRL_POLICY_NO_INTEGRAL``, the network alone, for what the integral costs. For the adaptive
 controller every runtime also carries its window (PyTorch through ``ActorInputs``, as
-``LearnedController`` does, onnxruntime its ``window`` state, the C its state struct).
+``LearnedController`` does, onnxruntime its ``window`` state, the C its state struct), and where its
+policy file asks for the mirror average (:mod:`quadrl.policy.symmetry`, the shipped one does) every
+runtime runs the network on the row and its mirror image (PyTorch both rows in one pass).
 
 The last line is ``c_us_per_step: X``, the ``-march=native`` build (goal: X <= 10).
 """
@@ -120,6 +122,7 @@ def main() -> None:
     from quadrl.deploy.onnx_export import session
     from quadrl.deploy.parity import record_flights
     from quadrl.policy.inputs import ActorInputs
+    from quadrl.policy.symmetry import mirror_rows, symmetric_actions
 
     torch.set_num_threads(1)
     name = args.controller
@@ -134,12 +137,18 @@ def main() -> None:
         single = [o[None].copy() for o in obs]
 
         actor = reference.actor
-        inputs = ActorInputs(1, 1.0 / 40.0, history=reference.history, integral=integral)
+        inputs = ActorInputs(1, 1.0 / 40.0, history=reference.history, integral=integral,
+                             settings=reference.integral_settings)
 
         def torch_step(x):  # what LearnedController does per step, without its 128-row blocks
+            rows = inputs.rows(x.astype(np.float64) if integral else x)
+            if reference.mirror is not None:
+                rows = np.concatenate([rows, mirror_rows(rows, reference.mirror)])
             with torch.no_grad():
-                action = actor.deterministic(torch.from_numpy(inputs.rows(x.astype(np.float64) if integral else x)))
-            inputs.acted(action.numpy())
+                action = actor.deterministic(torch.from_numpy(np.ascontiguousarray(rows, np.float32))).numpy()
+            if reference.mirror is not None:
+                action = symmetric_actions(action[:1], action[1:])
+            inputs.acted(action)
             return action
 
         torch_us = _median_us(torch_step, single, args.calls)
@@ -168,7 +177,8 @@ def main() -> None:
     hidden = [layer for layer in actor.body if isinstance(layer, torch.nn.Linear)]
     which = f"shipped {name} policy" if args.policy is None else f"{name} policy {args.policy}"
     print(f"{which}, {hidden[0].in_features}-{'-'.join(str(h.out_features) for h in hidden)}-4, "
-          f"{'with the position integral' if integral else 'the network alone'}, batch 1, one thread, "
+          f"{'with the position integral' if integral else 'the network alone'}"
+          f"{', mirror-averaged' if reference.mirror is not None else ''}, batch 1, one thread, "
           f"median of {args.calls} calls each")
     width = max(len(label) for label, _ in rows)
     for label, us in rows:

@@ -70,6 +70,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 INTEGRAL_HELP = ("learned controllers: fly the network alone, as the paper does, without the position integral that "
                  "removes its steady-state offset (default: with it)")
+SYMMETRY_HELP = ("learned controllers: fly the network as trained, without the mirror average its policy file asks "
+                 "for (the shipped adaptive one: quadrl.policy.symmetry; default: as the file says)")
 POLICY_HELP = ("a policy file of `quadrl train` (policy.safetensors) for a learned controller (fully-learned, fixed, "
                "cascade); refused for the others (default: the controller's shipped policy)")
 GAINS_HELP = ("a gains file of `quadrl tune` or a shipped name (paper-pose, ...) for pose-pid or velocity-pid, or for "
@@ -82,11 +84,13 @@ def validate_controller_files(args: argparse.Namespace) -> None:
     loaded now, so that a missing, empty or foreign one fails in one line before any work."""
     args.loaded_controller = None
     integral = not getattr(args, "no_integral", False)
-    if args.policy is None and args.gains is None and integral:
+    symmetry = not getattr(args, "no_symmetry", False)
+    if args.policy is None and args.gains is None and integral and symmetry:
         return
     from quadrl.eval.stress import load_controller
 
-    args.loaded_controller = load_controller(args.controller, args.policy, args.gains, integral=integral)
+    args.loaded_controller = load_controller(args.controller, args.policy, args.gains, integral=integral,
+                                             symmetry=symmetry)
 
 
 def _input_path(option: str, value):
@@ -349,7 +353,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from quadrl.deploy import export
 
     written = export(args.controller, args.format, args.out, policy=args.policy, integral=not args.no_integral,
-                     control_hz=args.control_hz)
+                     control_hz=args.control_hz, symmetry=not args.no_symmetry)
     print(f"exported {args.controller} ({args.policy or 'shipped policy'}) as {args.format}: wrote "
           + " and ".join(str(p) for p in written))
     return 0
@@ -388,6 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(ev, "--policy", default=None, metavar="PATH", check=_input_path, help=POLICY_HELP)
     _arg(ev, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
     _arg(ev, "--no-integral", action="store_true", help=INTEGRAL_HELP)
+    _arg(ev, "--no-symmetry", action="store_true", help=SYMMETRY_HELP)
     _arg(ev, "--trajectories", action="store_true", help="also write every flight's trajectory (trajectories.npz, the format of quadrl.eval.trajectories)")
     _arg(ev, "--out", default=None, check=checks.output_dir,
          help="output folder, created if missing (default results/evaluate/CONTROLLER-TASK[-disturbed])")
@@ -488,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(rd, "--policy", default=None, metavar="PATH", check=_input_path, help=POLICY_HELP)
     _arg(rd, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
     _arg(rd, "--no-integral", action="store_true", help=INTEGRAL_HELP)
+    _arg(rd, "--no-symmetry", action="store_true", help=SYMMETRY_HELP)
     _arg(rd, "--out", default="flight.gif", check=checks.output_file, help="GIF to write, its folder created if missing (default %(default)s)")
     rd.set_defaults(func=cmd_render, validate=validate_controller_files)
 
@@ -539,6 +545,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--no-integral", action="store_true",
                     help="onnx and c: the network alone, as the paper flies it (obs [N, 12] -> action [N, 4]), without the "
                          "position integral (default: with it)")
+    ex.add_argument("--no-symmetry", action="store_true",
+                    help="onnx and c: the network as trained, without the mirror average its policy file asks for "
+                         "(quadrl.policy.symmetry; default: as the file says)")
     ex.add_argument("--out", required=True, help="onnx: the .onnx file; c: NAME.c (NAME.h is written beside it); "
                                                  "safetensors: NAME.safetensors")
     _arg(ex, "--control-hz", type=float, default=None, check=checks.control_hz,

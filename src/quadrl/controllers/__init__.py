@@ -16,10 +16,10 @@ from quadrl.controllers.pose_pid import PosePID, VelocityPID
 
 
 def _learned(name: str) -> Callable[..., Controller]:
-    def factory(policy=None, integral=True) -> Controller:
+    def factory(policy=None, integral=True, symmetry=True) -> Controller:
         from quadrl.controllers.learned import LearnedController  # imports torch only when needed
 
-        return LearnedController(name, policy, integral=integral)
+        return LearnedController(name, policy, integral=integral, symmetry=symmetry)
 
     return factory
 
@@ -65,7 +65,7 @@ def _keywords(factory: Callable[..., Controller]) -> list[str] | None:
 
 def load(name: str, **kwargs) -> Controller:
     """A ready controller by name (see :func:`available`); ``kwargs`` go to its factory
-    (``gains=`` for the PIDs; ``policy=`` and ``integral=`` for the learned controllers)."""
+    (``gains=`` for the PIDs; ``policy=``, ``integral=`` and ``symmetry=`` for the learned controllers)."""
     try:
         factory = _FACTORIES[name]
     except (KeyError, TypeError):  # TypeError: an unhashable name

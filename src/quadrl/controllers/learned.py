@@ -6,7 +6,9 @@ maps it to velocity setpoints that the velocity PID turns into motor commands (p
 motors, at any control rate (trained at 40 and 100 Hz, :mod:`quadrl.rl.adaptive`).
 Policies are the ``policy.safetensors`` files ``quadrl train`` writes (format in
 :mod:`quadrl.policy.file`: tensors and a JSON header, nothing that runs code); the shipped
-ones live in ``quadrl/data/policies``.
+ones live in ``quadrl/data/policies``. A file may ask for its network to be averaged with its
+mirror image under the vehicle's half-turn symmetry (``symmetry``, :mod:`quadrl.policy.symmetry`;
+the shipped adaptive policy does): :meth:`LearnedController.actions`.
 
 A row's action does not depend on the batch it is computed in: see :data:`INFERENCE_BLOCK`.
 """
@@ -27,6 +29,7 @@ from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
 from quadrl.policy.inputs import ActorInputs
 from quadrl.policy.integral import IntegralSettings, PositionIntegral
+from quadrl.policy.symmetry import mirror_rows, mirror_table, symmetric_actions, symmetry_from_metadata
 
 PAPER_LEARNED = ("fully-learned", "fixed", "cascade")
 """The paper's three learned controllers [paper 3.1]."""
@@ -88,13 +91,19 @@ class LearnedController:
     ``integral`` (default True): the policy reads the target shifted by the integral of its
     position error (:mod:`quadrl.policy.integral`), which removes the steady-state
     offset a static policy holds on vehicles other than the fixed one. False flies the network
-    alone, as the paper does."""
+    alone, as the paper does.
 
-    def __init__(self, name: str = "fully-learned", policy: str | Path | None = None, integral: bool = True):
+    ``symmetry`` (default True): average the network with its mirror image where the policy file
+    asks for it (:mod:`quadrl.policy.symmetry`); False flies the network as trained."""
+
+    def __init__(self, name: str = "fully-learned", policy: str | Path | None = None, integral: bool = True,
+                 symmetry: bool = True):
         if name not in LEARNED:
             raise ValueError(f"learned controller {name!r} must be one of {LEARNED}")
         if not isinstance(integral, (bool, np.bool_)):
             raise ValueError(f"integral = {integral!r} must be True or False")
+        if not isinstance(symmetry, (bool, np.bool_)):
+            raise ValueError(f"symmetry = {symmetry!r} must be True or False")
         self.name = name
         path = shipped_policy_path(name) if policy is None else as_policy_path(policy)
         if policy is None and not path.exists() and name not in PAPER_LEARNED:
@@ -107,6 +116,11 @@ class LearnedController:
         self.use_integral = bool(integral)
         self.integral_settings = IntegralSettings.from_metadata(self.metadata, where=f"policy file {path}")
         """The integral's K, R, L: the policy file's ``position_integral``, else the module's."""
+        asked = symmetry_from_metadata(self.metadata, name, where=f"policy file {path}")
+        self.symmetry = asked if symmetry else None
+        """``"half-turn"`` where the policy file asks for the network averaged with its mirror image
+        (:mod:`quadrl.policy.symmetry`) and ``symmetry`` is True, else None."""
+        self.mirror = mirror_table(self.history) if self.symmetry is not None else None
         self.inputs: ActorInputs | None = None
         self.n: int | None = None
 
@@ -123,9 +137,20 @@ class LearnedController:
         if self.pid is not None:
             self.pid.reset(n, dt)
 
+    def actions(self, rows: np.ndarray) -> np.ndarray:
+        """The policy's actions ``(N, 4)`` on the input rows its actor reads (:class:`ActorInputs`):
+        the network's, or where the file asks for it, their average with the mirror image's."""
+        if self.mirror is None:
+            return blocked_deterministic(self.actor, rows)
+        # One pass over the rows and their mirror images together: a row's action does not depend
+        # on its block (INFERENCE_BLOCK), and one vehicle then pays for one 128-row block, not two.
+        n = len(rows)
+        both = blocked_deterministic(self.actor, np.concatenate([np.asarray(rows, np.float32), mirror_rows(rows, self.mirror)]))
+        return symmetric_actions(both[:n], both[n:])
+
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         obs = check_observations(obs, self.n, self.name)
-        action = blocked_deterministic(self.actor, self.inputs.rows(obs))
+        action = self.actions(self.inputs.rows(obs))
         self.inputs.acted(action)
         if self.pid is None:
             return action

@@ -55,19 +55,25 @@ def check_writable(path: str | Path) -> None:
 
 
 def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None = None,
-           integral: bool = True, control_hz: float | None = None) -> list[Path]:
+           integral: bool = True, control_hz: float | None = None, symmetry: bool = True) -> list[Path]:
     """Export ``controller``'s policy (``policy``: a policy file; default the shipped one) as
     ``fmt`` to ``out``; returns the files written. ``integral`` (ONNX and C): with the position
     integral (default) or the network alone; a safetensors policy file holds only the network
     (the integral is chosen where it is loaded), so it refuses ``integral=False`` rather than
     pretend to store it. ``control_hz`` (ONNX and C): the rate the export's state is stepped at
     (the integral, the cascade's PID, the adaptive window's period entry), 40 Hz by default; the
-    adaptive controller was trained at 40 and 100 Hz. The output paths are checked before the
+    adaptive controller was trained at 40 and 100 Hz. ``symmetry`` (ONNX and C): the mirror average
+    the policy file asks for (:mod:`quadrl.policy.symmetry`; default) or the network as trained. The output paths are checked before the
     policy is read, so a bad ``out`` fails at once."""
     if controller not in EXPORTABLE:
         raise ValueError(f"controller {controller!r} cannot be exported; choose one of {list(EXPORTABLE)}")
     if not isinstance(integral, bool):
         raise ValueError(f"integral = {integral!r} must be True or False")
+    if not isinstance(symmetry, bool):
+        raise ValueError(f"symmetry = {symmetry!r} must be True or False")
+    if fmt == "safetensors" and not symmetry:
+        raise ValueError("a safetensors policy file keeps the symmetry its metadata asks for; fly it without with "
+                         "quadrl.controllers.load(NAME, policy=PATH, symmetry=False)")
     if fmt == "safetensors" and control_hz is not None:
         raise ValueError("a safetensors policy file holds the network alone, which has no control rate; "
                          "--control-hz is for onnx and c")
@@ -90,7 +96,7 @@ def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None
     from quadrl.deploy.policy import read_policy
     from quadrl.io import atomic_write_bytes, atomic_write_text
 
-    exported = read_policy(controller, policy, integral, control_hz)
+    exported = read_policy(controller, policy, integral, control_hz, symmetry)
     if fmt == "onnx":
         from quadrl.deploy.onnx_export import to_onnx
 

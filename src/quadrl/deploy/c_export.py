@@ -57,6 +57,10 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   control rate an input: the export's rate (``quadrl export --control-hz``, 40 Hz by default) or
   ``-DQUADRL_POLICY_DT_S``. ``quadrl_policy_network`` then takes the full input row;
   ``quadrl_policy_input_size()`` and ``quadrl_policy_history()`` say its layout.
+- A policy whose file asks for the half-turn symmetry (:mod:`quadrl.policy.symmetry`) acts
+  through ``symmetric_network``: ``quadrl_policy_network`` on the input row and on its mirror
+  image (``MIRROR_SIGN[k] * in[MIRROR_SOURCE[k]]``), the action ``0.5f * (a[k] + b[MIRROR_ACTION[k]])``;
+  ``quadrl_policy_network`` stays the network alone.
 - Every export with a control period (cascade, integral, window) defines ``quadrl_policy_dt_s()``.
 
 Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) and of the position
@@ -81,9 +85,11 @@ from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT_RAD
 from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
-from quadrl.deploy.policy import ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, window_rule, window_size
+from quadrl.deploy.policy import (ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, symmetry_rule, window_rule,
+                                  window_size)
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
+from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
 
 __all__ = ["CFLAGS", "CONTROL_DT_S", "CController", "CPolicy", "c_double", "c_float", "c_paths", "compile_shared", "to_c"]
 # CONTROL_DT_S (from quadrl.deploy.policy): the period the cascade's velocity PID and the position
@@ -314,16 +320,50 @@ def _act_and_reset(act_body: list[str], reset_body: list[str]) -> list[str]:
             "void quadrl_policy_reset(quadrl_policy_state *s)", "{", *reset_body, "    s->steps = 0;", "}", ""]
 
 
+def _action_function(policy: ExportedPolicy) -> str:
+    """What turns the network's input into the action: the network, or its average with its mirror image."""
+    return "quadrl_policy_network" if policy.symmetry is None else "symmetric_network"
+
+
+def _symmetry_code(policy: ExportedPolicy) -> str:
+    """``symmetric_network``: the network on the input and on its mirror image, the two actions
+    averaged (:mod:`quadrl.policy.symmetry`), in float as Python: ``0.5f * (a[k] + b[P[k]])``."""
+    source, sign = mirror_table(policy.history)
+    width = len(source)
+
+    def table(values, fmt):
+        return textwrap.fill(", ".join(fmt(v) for v in values), width=96, initial_indent="    ", subsequent_indent="    ")
+    return "\n".join([
+        "/* The half-turn mirror (quadrl.policy.symmetry): mirrored input k = MIRROR_SIGN[k] * in[MIRROR_SOURCE[k]]. */",
+        f"static const int MIRROR_SOURCE[{width}] = {{", table(source, str), "};",
+        f"static const float MIRROR_SIGN[{width}] = {{", table(sign, lambda v: "1.0f" if v > 0 else "-1.0f"), "};",
+        f"static const int MIRROR_ACTION[4] = {{{', '.join(str(int(v)) for v in ACTION_SOURCE)}}};",
+        "",
+        f"static void symmetric_network(const float in[{width}], float action[4])",
+        "{",
+        f"    float mirrored[{width}], a[4], b[4];",
+        "    int k;",
+        f"    for (k = 0; k < {width}; ++k) mirrored[k] = in[MIRROR_SOURCE[k]] * MIRROR_SIGN[k];",
+        "    quadrl_policy_network(in, a);",
+        "    quadrl_policy_network(mirrored, b);",
+        "    for (k = 0; k < 4; ++k) action[k] = 0.5f * (a[k] + b[MIRROR_ACTION[k]]);",
+        "}",
+        "",
+    ])
+
+
 def _motor_code(policy: ExportedPolicy) -> str:
+    mirror = [_symmetry_code(policy)] if policy.symmetry is not None else []
+    act = _action_function(policy)
     if policy.history is not None:
-        return _windowed_motor_code(policy)
+        return "\n".join([*mirror, _windowed_motor_code(policy)])
     if not policy.integral:
-        return "\n".join(_act_and_reset(["    quadrl_policy_network(obs, action);"], []))
-    return "\n".join(_act_and_reset(
+        return "\n".join([*mirror, *_act_and_reset([f"    {act}(obs, action);"], [])])
+    return "\n".join([*mirror, *_act_and_reset(
         ["    float in[12];",
          "    position_integral_input(s, obs, in); /* first: the network reads this step's integral */",
-         "    quadrl_policy_network(in, action);"],
-        ["    int k;", "    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"]))
+         f"    {act}(in, action);"],
+        ["    int k;", "    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"])])
 
 
 def _windowed_motor_code(policy: ExportedPolicy) -> str:
@@ -380,7 +420,7 @@ def _windowed_motor_code(policy: ExportedPolicy) -> str:
          *(["    int k;"] if not policy.integral else []),
          *seen,
          "    window_input(s, seen, in);",
-         "    quadrl_policy_network(in, action);",
+         f"    {_action_function(policy)}(in, action);",
          *(["    window_push(s, seen, action);"] if k else [])],
         [*(["    int j, k;"] if k else (["    int k;"] if policy.integral else [])),
          *(["    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"] if policy.integral else []),
@@ -504,6 +544,8 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
     history = policy.history
     if cascade and history is not None:
         raise ValueError("a cascade policy reads the 12 values alone; it has no history window")
+    if cascade and policy.symmetry is not None:
+        raise ValueError("a cascade policy's actions are velocity setpoints; the half-turn mirror is for motor actions")
     stepped = cascade or integral or history is not None  # code that needs the control period
     rate_hz = 1.0 / policy.dt_s
     rate_note = "40 Hz [SPEC 5]" if policy.dt_s == CONTROL_DT_S else f"{rate_hz:g} Hz (quadrl export --control-hz)"
@@ -554,6 +596,8 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
           if cascade else []),
         *(_comment_lines(_integral_doc(cascade, policy.dt_s, policy.integral_settings)) if integral else []),
         *(_comment_lines(_window_doc(policy)) if history is not None else []),
+        *(_comment_lines("\n" + textwrap.fill("Symmetric: quadrl_policy_act's action is " + symmetry_rule(history) + ".", width=96))
+          if policy.symmetry is not None else []),
         " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
         " *",
         " * Provenance:",

@@ -42,6 +42,12 @@ The adaptive controller's window (:mod:`quadrl.policy.history`, ``K`` steps) is 
   ``K - 1`` actions, and 1. The rule is in ``metadata_props`` (``quadrl.history_window``). With
   ``K = 0`` there is no window state: the network reads ``o_t`` and the period.
 
+A policy whose file asks for the half-turn symmetry (:mod:`quadrl.policy.symmetry`, the shipped
+adaptive one) runs its network twice, on the input row and on its mirror image (``Gather`` of the
+columns, ``Mul`` by their signs), and its ``action`` is ``0.5 * (a + b[:, [2, 3, 0, 1]])`` before the
+clip, as the Python controller; ``quadrl.symmetry`` in ``metadata_props`` holds the table and the
+rule. The window and the integral are the same; the graph reads and writes the same tensors.
+
 ``export(..., integral=False)`` writes the network alone (``obs`` -> ``action``, no state): the
 controller ``quadrl.controllers.load(NAME, integral=False)`` flies, the file of before the integral
 existed, byte for byte.
@@ -67,9 +73,10 @@ import numpy as np
 from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
 from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, integral_constants, integral_rule,
-                                  window_constants, window_rule, window_size)
+                                  symmetry_constants, symmetry_rule, window_constants, window_rule, window_size)
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, period_entry
 from quadrl.policy.integral import IntegralSettings
+from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
 
 OPSET = 17
 """ONNX operator set [chosen: Gemm-13, Relu-14, Tanh-13 and Clip-13 are all in it; onnxruntime >= 1.13 runs it]."""
@@ -85,6 +92,8 @@ INTEGRAL_KEY = "quadrl.position_integral"
 WINDOW_INPUT, WINDOW_OUTPUT = "window", "window_out"
 """The adaptive controller's window: float32 ``[N, 16 K + 1]`` in and out."""
 WINDOW_KEY = "quadrl.history_window"
+SYMMETRY_KEY = "quadrl.symmetry"
+"""The symmetry the graph averages its network over (:mod:`quadrl.policy.symmetry`), where it does."""
 
 
 def _integral_nodes(helper, numpy_helper, dt_s: float, settings: IntegralSettings) -> tuple[list, list, str]:
@@ -188,6 +197,41 @@ def _window_out_nodes(helper, numpy_helper, history: int, seen: str) -> tuple[li
     return nodes, initializers
 
 
+def _network_nodes(helper, policy: ExportedPolicy, current: str, nodes: list, prefix: str = "") -> str:
+    """Append the network's nodes on ``current`` to ``nodes`` (the weights are the initializers
+    ``layer{k}.weight``/``.bias``; ``prefix`` names a second pass over them); returns its output."""
+    for k, layer in enumerate(policy.layers):
+        linear = f"{prefix}layer{k}.linear"
+        nodes.append(helper.make_node("Gemm", [current, f"layer{k}.weight", f"layer{k}.bias"], [linear],
+                                      name=f"{prefix}layer{k}.gemm", transB=1))
+        if layer.activation == "none":
+            current = linear
+            continue
+        op = {"relu": "Relu", "tanh": "Tanh"}[layer.activation]
+        current = f"{prefix}layer{k}.{layer.activation}"
+        nodes.append(helper.make_node(op, [linear], [current], name=current))
+    return current
+
+
+def _symmetry_nodes(helper, numpy_helper, policy: ExportedPolicy, network_input: str, action: str) -> tuple[list, list, str]:
+    """The network's second pass on the mirror image of its input and the average of the two
+    actions, as :class:`~quadrl.controllers.learned.LearnedController` computes them
+    (:mod:`quadrl.policy.symmetry`): ``0.5 * (a + b[:, [2, 3, 0, 1]])``, ``b`` the network's action on
+    ``row[:, source] * sign``; returns (nodes, initializers, averaged action)."""
+    source, sign = mirror_table(policy.history)
+    initializers = [numpy_helper.from_array(source, "mirror.source"), numpy_helper.from_array(sign, "mirror.sign"),
+                    numpy_helper.from_array(ACTION_SOURCE, "mirror.action_source"),
+                    numpy_helper.from_array(np.array(0.5, np.float32), "mirror.half")]
+    n = helper.make_node
+    nodes = [n("Gather", [network_input, "mirror.source"], ["mirror.gathered"], name="mirror.gathered", axis=1),
+             n("Mul", ["mirror.gathered", "mirror.sign"], ["mirror.input"], name="mirror.input")]
+    mirrored = _network_nodes(helper, policy, "mirror.input", nodes, prefix="mirror.")
+    nodes += [n("Gather", [mirrored, "mirror.action_source"], ["mirror.action"], name="mirror.action", axis=1),
+              n("Add", [action, "mirror.action"], ["mirror.sum"], name="mirror.sum"),
+              n("Mul", ["mirror.sum", "mirror.half"], ["mirror.average"], name="mirror.average")]
+    return nodes, initializers, "mirror.average"
+
+
 def to_onnx(policy: ExportedPolicy) -> bytes:
     """The serialized ONNX model of ``policy`` (the same bytes for the same policy)."""
     import onnx
@@ -204,19 +248,16 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         nodes += more_nodes
         initializers += more_initializers
     for k, layer in enumerate(policy.layers):
-        w, b = f"layer{k}.weight", f"layer{k}.bias"
-        initializers += [numpy_helper.from_array(np.ascontiguousarray(layer.weight, np.float32), w),
-                         numpy_helper.from_array(np.ascontiguousarray(layer.bias, np.float32), b)]
-        linear = f"layer{k}.linear"
-        nodes.append(helper.make_node("Gemm", [current, w, b], [linear], name=f"layer{k}.gemm", transB=1))
-        if layer.activation == "none":
-            current = linear
-            continue
-        op = {"relu": "Relu", "tanh": "Tanh"}[layer.activation]
-        current = f"layer{k}.{layer.activation}"
-        nodes.append(helper.make_node(op, [linear], [current], name=current))
+        initializers += [numpy_helper.from_array(np.ascontiguousarray(layer.weight, np.float32), f"layer{k}.weight"),
+                         numpy_helper.from_array(np.ascontiguousarray(layer.bias, np.float32), f"layer{k}.bias")]
+    network_input = current
+    current = _network_nodes(helper, policy, network_input, nodes)
     if policy.layers[-1].activation != "tanh":
         raise ValueError("the policy's last layer must end in tanh (the deterministic action, SPEC 7)")
+    if policy.symmetry is not None:
+        more_nodes, more_initializers, current = _symmetry_nodes(helper, numpy_helper, policy, network_input, current)
+        nodes += more_nodes
+        initializers += more_initializers
     # onnxruntime's Tanh overshoots 1 by up to 2 ulp near |x| = 9; SPEC 9 promises [-1, 1].
     initializers += [numpy_helper.from_array(np.array(-1.0, np.float32), "action.min"),
                      numpy_helper.from_array(np.array(1.0, np.float32), "action.max")]
@@ -243,6 +284,8 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
             doc += (f". History window: {WINDOW_INPUT} [N, {size}] float32 (zeros at the start of a flight) -> "
                     f"{WINDOW_OUTPUT} (feed it back as {WINDOW_INPUT} at the next step)")
         doc += f". Network input: {window_rule(policy.history, policy.dt_s)}"
+    if policy.symmetry is not None:
+        doc += f". Action: {symmetry_rule(policy.history)}"
     graph = helper.make_graph(nodes, f"quadrl_{policy.controller.replace('-', '_')}", inputs, outputs,
                               initializer=initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], ir_version=IR_VERSION,
@@ -261,6 +304,8 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         names = {"input": WINDOW_INPUT, "output": WINDOW_OUTPUT} if windowed else {}
         props[WINDOW_KEY] = json.dumps({**window_constants(policy.history, policy.dt_s), **names}, sort_keys=True)
         props[RATE_KEY] = rate
+    if policy.symmetry is not None:
+        props[SYMMETRY_KEY] = json.dumps(symmetry_constants(policy.symmetry, policy.history), sort_keys=True)
     helper.set_model_props(model, props)
     onnx.checker.check_model(model)
     return model.SerializeToString(deterministic=True)

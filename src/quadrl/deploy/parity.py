@@ -173,8 +173,6 @@ def shadow_window(reference, obs_steps: np.ndarray, dt: float, export_step) -> d
 
     Returns the largest action difference, the largest difference of the window's actions, and
     whether the window's observations and started flags were the same bits at every step."""
-    from quadrl.controllers.learned import blocked_deterministic
-
     n = obs_steps.shape[1]
     reference.reset(n, dt)
     inputs = reference.inputs
@@ -182,7 +180,7 @@ def shadow_window(reference, obs_steps: np.ndarray, dt: float, export_step) -> d
     same_observations = True
     split = reference.history * OBS_WIDTH
     for obs in obs_steps:
-        expected = blocked_deterministic(reference.actor, inputs.rows(np.asarray(obs, np.float64)))
+        expected = reference.actions(inputs.rows(np.asarray(obs, np.float64)))
         inputs.acted(expected)
         got, window = export_step(obs)
         mine = window_state(inputs)

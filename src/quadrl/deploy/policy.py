@@ -18,6 +18,11 @@ position error ``e`` replaced by ``e + I``. Its exports carry it (``integral=Tru
 rule and constants they print come from :func:`integral_rule` and :func:`integral_constants`, that
 is from the Python constants. ``integral=False`` exports the network alone (``LearnedController(...,
 integral=False)``, the paper's controller): the files are those of before the integral existed.
+
+The half-turn symmetry. A policy file may ask for its network to be averaged with its mirror image
+(``symmetry``, :mod:`quadrl.policy.symmetry`); :attr:`ExportedPolicy.symmetry` says so, and the
+exporters then run the network twice from :func:`~quadrl.policy.symmetry.mirror_table`'s table, the
+one the Python controller reads (:func:`symmetry_constants` records it in the provenance).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from quadrl.controllers.gains import PIDGains
 from quadrl.deploy.formats import EXPORTABLE
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width, period_entry
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
+from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
 
 OBS_SIZE = 12  # [SPEC 3]
 CONTROL_DT_S = 1.0 / 40.0
@@ -105,6 +111,21 @@ def window_constants(history: int, dt_s: float = CONTROL_DT_S) -> dict:
             "rule": window_rule(history, dt_s)}
 
 
+def symmetry_rule(history: int | None) -> str:
+    """The averaged action in words, for the exports' doc strings and headers."""
+    row = "the 12 values" if history is None else "the window's row"
+    return ("the network's action averaged with its mirror image under the half turn (quadrl.policy.symmetry): "
+            f"0.5 * (a + b[2, 3, 0, 1]), b the network's action on {row} mirrored as in[source[k]] * sign[k], "
+            "the observation (e_x, e_y, phi, theta, u, v, p, q) negated and the past actions' motors 1 <-> 3, 2 <-> 4")
+
+
+def symmetry_constants(symmetry: str, history: int | None) -> dict:
+    """The mirror's table, as the exports' metadata records it."""
+    source, sign = mirror_table(history)
+    return {"symmetry": symmetry, "source": source.tolist(), "sign": sign.tolist(),
+            "action_source": ACTION_SOURCE.tolist(), "rule": symmetry_rule(history)}
+
+
 @dataclass(frozen=True)
 class Dense:
     """``y = activation(weight @ x + bias)``; ``weight`` float32 ``(out, in)``."""
@@ -137,6 +158,9 @@ class ExportedPolicy:
     the window's period entry) [SPEC 5: 40 Hz by default]."""
     integral_settings: IntegralSettings = DEFAULT_INTEGRAL
     """The integral's K, R, L: the policy file's, else the module's."""
+    symmetry: str | None = None
+    """``"half-turn"``: the action is the network's averaged with its mirror image
+    (:mod:`quadrl.policy.symmetry`), as the policy file asks; None: the network's."""
 
     @property
     def input_size(self) -> int:
@@ -206,7 +230,7 @@ def layers_of(actor, input_size: int = OBS_SIZE) -> tuple[Dense, ...]:
     return tuple(layers)
 
 
-def load_learned(controller: str, policy: str | Path | None = None, integral: bool = True):
+def load_learned(controller: str, policy: str | Path | None = None, integral: bool = True, symmetry: bool = True):
     """``(LearnedController, path)`` for ``policy`` (default: the shipped policy of
     ``controller``): what ``quadrl.controllers.load(controller, policy=..., integral=...)`` flies.
 
@@ -223,7 +247,7 @@ def load_learned(controller: str, policy: str | Path | None = None, integral: bo
     if path.stat().st_size == 0:
         raise ValueError(f"policy file {path} is empty")
     try:
-        learned = LearnedController(controller, path, integral=integral)
+        learned = LearnedController(controller, path, integral=integral, symmetry=symmetry)
     except ValueError:
         raise
     except Exception as err:  # a file no loader can read: one line, not a traceback
@@ -250,18 +274,19 @@ def control_period(control_hz: float | None) -> float:
 
 
 def read_policy(controller: str, policy: str | Path | None = None, integral: bool = True,
-                control_hz: float | None = None) -> ExportedPolicy:
+                control_hz: float | None = None, symmetry: bool = True) -> ExportedPolicy:
     """The :class:`ExportedPolicy` of ``policy`` (default: the shipped policy of ``controller``),
     read through the controller that flies it (:func:`load_learned`, with its errors);
     ``integral``: with the position integral (the default, as ``LearnedController``) or the
     network alone; ``control_hz``: the rate its state is stepped at (default 40 Hz). The
     provenance of an integral export says so (``position_integral``: its constants and rule); that
     of a network-only one is as it was before the integral existed; an adaptive one records its
-    window (``history_window``: :func:`window_constants`)."""
+    window (``history_window``: :func:`window_constants`); ``symmetry``: the mirror average the file
+    asks for (default) or the network as trained."""
     from quadrl.io import git_commit
 
     dt_s = control_period(control_hz)
-    learned, path = load_learned(controller, policy, integral)
+    learned, path = load_learned(controller, policy, integral, symmetry)
     metadata = {k: v for k, v in learned.metadata.items() if k != "actor"}
     gains = learned.pid.gains if learned.pid is not None else None
     provenance = {
@@ -281,6 +306,8 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
         provenance["position_integral"] = integral_constants(dt_s, learned.integral_settings)
     if learned.history is not None:
         provenance["history_window"] = window_constants(learned.history, dt_s)
+    if learned.symmetry is not None:
+        provenance["symmetry"] = symmetry_constants(learned.symmetry, learned.history)
     if stepped:
         provenance["control_rate_hz"] = 1.0 / dt_s  # [SPEC 5: 40 Hz by default]
     elif control_hz is not None:
@@ -288,4 +315,4 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
                          "control period; leave control_hz out")
     width = OBS_SIZE if learned.history is None else input_width(learned.history)
     return ExportedPolicy(controller, layers_of(learned.actor, width), gains, provenance, learned.use_integral,
-                          learned.history, dt_s, learned.integral_settings)
+                          learned.history, dt_s, learned.integral_settings, learned.symmetry)

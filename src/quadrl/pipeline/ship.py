@@ -6,12 +6,13 @@ selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training c
 ``NAME.runs.csv`` those of every run it was selected from.
 
     .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
-        [--integral-radius R] [--integral-limit L] [--integral-gain K]
+        [--integral-radius R] [--integral-limit L] [--integral-gain K] [--symmetry half-turn]
     .venv/bin/python -m quadrl.pipeline.ship NAME --reselect --selection SELECTION_JSON --command "..."
 
 ``--integral-*`` ship the policy with its own position-integral constants
 (:class:`quadrl.policy.integral.IntegralSettings`, recorded in the policy file's metadata, so
-every loader and export flies them); the tensors stay the run's.
+every loader and export flies them); ``--symmetry half-turn`` ships it averaged with its mirror
+image (:mod:`quadrl.policy.symmetry`, recorded the same way). The tensors stay the run's.
 
 The curves come from the selection's ``runs`` folders where it lists them
 (``python -m quadrl.pipeline.selection``), else from its policies' folders.
@@ -30,13 +31,15 @@ from quadrl.controllers.learned import LEARNED, load_actor, shipped_policy_path
 from quadrl.io import git_commit, write_csv, write_json
 from quadrl.policy.file import load_policy
 from quadrl.policy.integral import IntegralSettings
+from quadrl.policy.symmetry import SYMMETRIES, symmetry_from_metadata
 from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
 
 
 def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None,
-         integral: IntegralSettings | None = None) -> Path:
+         integral: IntegralSettings | None = None, symmetry: str | None = None) -> Path:
     """Ship ``run_dir``'s policy as ``name``; ``integral``: the position-integral constants it
-    flies with (written into the shipped policy file's metadata; None: the file as trained)."""
+    flies with, ``symmetry``: the symmetry it is averaged over (:mod:`quadrl.policy.symmetry`; both
+    written into the shipped policy file's metadata; None: the file as trained)."""
     run_dir = Path(run_dir)
     policy = run_dir / POLICY
     if not policy.exists():
@@ -45,10 +48,16 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     state, config = load_checkpoint(run_dir / CHECKPOINT)
     target = shipped_policy_path(name)
     target.parent.mkdir(parents=True, exist_ok=True)
-    if integral is None:
-        shutil.copyfile(policy, target)
+    flown = {}  # what the shipped file adds to the run's metadata
+    if integral is not None:
+        flown["position_integral"] = integral.to_dict()
+    if symmetry is not None:
+        symmetry_from_metadata({"symmetry": symmetry}, name, where="--symmetry")
+        flown["symmetry"] = symmetry
+    if flown:
+        _save_with(policy, name, flown, target)
     else:
-        _save_with_integral(policy, name, integral, target)
+        shutil.copyfile(policy, target)
     with open(run_dir / "metrics.csv", newline="") as f:
         curve = list(csv.DictReader(f))
     meta = {
@@ -60,22 +69,21 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     }
     if config.adaptive is not None:  # its window and its training distribution, as trained
         meta["adaptive"] = config.adaptive.to_dict()
-    if integral is not None:
-        meta["position_integral"] = integral.to_dict()
+    meta.update(flown)
     write_json(target.with_suffix(".json"), meta)
     shutil.copyfile(run_dir / "metrics.csv", target.with_suffix(".metrics.csv"))
     write_csv(target.with_suffix(".runs.csv"), runs_metrics(_run_dirs(run_dir, selection)))
     return target
 
 
-def _save_with_integral(policy: Path, name: str, integral: IntegralSettings, target: Path) -> None:
-    """``policy``'s actor and metadata, with ``position_integral`` added, as ``target`` (save_policy
-    refuses to write a file load_policy would not read)."""
+def _save_with(policy: Path, name: str, flown: dict, target: Path) -> None:
+    """``policy``'s actor and metadata, with ``flown`` (``position_integral``, ``symmetry``) added,
+    as ``target`` (save_policy refuses to write a file load_policy would not read)."""
     from quadrl.policy.file import save_policy
 
     actor, metadata = load_actor(policy, name)
     kept = {k: v for k, v in metadata.items() if k not in ("format", "version")}
-    save_policy(target, actor, {**kept, "position_integral": integral.to_dict()})
+    save_policy(target, actor, {**kept, **flown})
 
 
 def reselect(name: str, selection: dict, command: str) -> Path:
@@ -131,6 +139,8 @@ def main() -> None:
     for field, what in (("radius", "R (m)"), ("limit", "L (m)"), ("gain", "K (1/s)")):
         parser.add_argument(f"--integral-{field}", type=float, default=None,
                             help=f"fly the policy with the position integral's {what} instead of quadrl.policy.integral's")
+    parser.add_argument("--symmetry", choices=SYMMETRIES, default=None,
+                        help="fly the policy averaged with its mirror image under this symmetry (quadrl.policy.symmetry)")
     args = parser.parse_args()
     if args.reselect == (args.run_dir is not None) or (args.reselect and not args.selection):
         parser.error("give RUN_DIR to ship a run, or --reselect with --selection (and no RUN_DIR)")
@@ -138,13 +148,13 @@ def main() -> None:
         selection = json.loads(Path(args.selection).read_text()) if args.selection else None
         given = {f"{k}_{unit}": v for k, unit, v in (("radius", "m", args.integral_radius), ("limit", "m", args.integral_limit),
                                                     ("gain", "per_s", args.integral_gain)) if v is not None}
-        if given and args.reselect:
-            parser.error("--integral-* ship a run (RUN_DIR), not with --reselect")
+        if (given or args.symmetry) and args.reselect:
+            parser.error("--integral-* and --symmetry ship a run (RUN_DIR), not with --reselect")
         integral = IntegralSettings(**given) if given else None
         if args.reselect:
             print(reselect(args.name, selection, args.command))
         else:
-            print(ship(args.run_dir, args.name, args.command, selection, integral))
+            print(ship(args.run_dir, args.name, args.command, selection, integral, args.symmetry))
     except (ValueError, OSError) as err:  # an unfinished run, a foreign policy, a missing file: one line
         parser.exit(2, f"ship: {err}\n")
 

@@ -191,6 +191,10 @@ def _check(path: Path, state: dict, meta: Any) -> None:
         from quadrl.policy.integral import IntegralSettings
 
         IntegralSettings.from_metadata(meta, where=f"policy file {path}")
+    if "symmetry" in meta:  # the network averaged with its mirror image (quadrl.policy.symmetry)
+        from quadrl.policy.symmetry import symmetry_from_metadata
+
+        symmetry_from_metadata(meta, meta["controller"], where=f"policy file {path}")
     if (meta.get("obs_dim"), meta.get("act_dim")) != (obs_dim, ACT_DIM):
         raise _fail(path, f"maps {meta.get('obs_dim')!r} observations to {meta.get('act_dim')!r} actions, not {obs_dim} to {ACT_DIM}")
     expected = actor_shapes(hidden, obs_dim)

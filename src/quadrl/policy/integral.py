@@ -24,8 +24,10 @@ What it buys, and K, R, L, were measured, not assumed: README "Learned controlle
 A policy may fly with other constants: its file's metadata can hold ``position_integral``
 (:class:`IntegralSettings`: ``gain_per_s``, ``radius_m``, ``limit_m``), which
 :class:`~quadrl.controllers.learned.LearnedController` and the exports then use. The shipped
-adaptive controller does (README "Adaptive controller": its resting offset on the paper's
-vehicles lies beyond R = 0.3 m, so the integral never engaged there).
+adaptive controller does (README "Adaptive controller": its network's resting offset on the
+paper's vehicles lies beyond R = 0.3 m, so the integral never engaged there; averaged with its
+mirror image, :mod:`quadrl.policy.symmetry`, it flies with R = L = 0.6 m too, for the agile
+vehicles' vertical offset).
 """
 
 from __future__ import annotations
