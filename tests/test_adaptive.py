@@ -538,3 +538,49 @@ def test_the_step_cost_benchmark_runs_on_the_shipped_policies():
     lines = out.strip().splitlines()
     assert lines[0].startswith("fully-learned  input  12") and lines[1].startswith("adaptive       input 141")
     assert float(lines[-1].removeprefix("adaptive_network_us_per_step: ")) > 0
+
+
+def test_mirror_half_mirrors_half_the_transitions_and_nothing_else():
+    """``AdaptiveConfig.mirror``: the rows chosen get the half-turn image of the actor's rows (both
+    of them), the motors relabelled, the force's x, y negated and the efficiencies relabelled; the
+    others, the rewards, terminations and discounts stay."""
+    from quadrl.policy.symmetry import ACTION_SOURCE, mirror_rows, mirror_table
+    from quadrl.rl.adaptive import mirror_half, privileged_mirror
+
+    rng = np.random.default_rng(5)
+    n, width = 400, SHORT.input_width
+    original = {"obs": rng.normal(size=(n, width)), "next_obs": rng.normal(size=(n, width)), "action": rng.uniform(-1, 1, (n, 4)),
+                "reward": rng.normal(size=n), "terminated": (rng.random(n) < 0.1) * 1.0, "discount": rng.random(n),
+                "privileged": rng.normal(size=(n, PRIVILEGED_WIDTH)), "next_privileged": rng.normal(size=(n, PRIVILEGED_WIDTH))}
+    original = {k: np.asarray(v, np.float32) for k, v in original.items()}
+    batch = mirror_half({k: torch.from_numpy(v.copy()) for k, v in original.items()}, SHORT.history, np.random.default_rng(0))
+    got = {k: v.numpy() for k, v in batch.items()}
+    changed = np.any(got["action"] != original["action"], axis=1)
+    assert 0.4 < changed.mean() < 0.6
+    table = mirror_table(SHORT.history)
+    for key in ("obs", "next_obs"):
+        np.testing.assert_array_equal(got[key][changed], mirror_rows(original[key][changed], table))
+        np.testing.assert_array_equal(got[key][~changed], original[key][~changed])
+    np.testing.assert_array_equal(got["action"][changed], original["action"][changed][:, ACTION_SOURCE])
+    source, sign = privileged_mirror()
+    for key in ("privileged", "next_privileged"):
+        np.testing.assert_array_equal(got[key][changed], original[key][changed][:, source] * sign)
+        np.testing.assert_array_equal(got[key][~changed], original[key][~changed])
+    assert list(sign[9:12]) == [-1, -1, 1] and list(source[12:16]) == [14, 15, 12, 13]  # force x, y; motors 1 <-> 3, 2 <-> 4
+    for key in ("reward", "terminated", "discount"):
+        np.testing.assert_array_equal(got[key], original[key])
+
+
+def test_training_with_the_mirror_trains_and_records_it(tmp_path):
+    mirrored = AdaptiveConfig(history=3, leg_s=1.0, mirror=True)
+    config = TrainConfig("adaptive", TINY, seed=1, test_every=3, checkpoint_every=2, adaptive=mirrored)
+    state = train(config, tmp_path / "m", progress=False)
+    plain = train(TrainConfig("adaptive", TINY, seed=1, test_every=3, checkpoint_every=2, adaptive=SHORT), tmp_path / "p", progress=False)
+    assert state.gradient_steps == plain.gradient_steps > 0
+    assert not all(torch.equal(a, b) for a, b in zip(_weights(state.agent), _weights(plain.agent)))  # it trained on other batches
+    from quadrl import controllers
+
+    c = controllers.load("adaptive", policy=tmp_path / "m" / "policy.safetensors")
+    assert c.metadata["adaptive"]["mirror"] is True and c.symmetry is None  # trained with it; flown as the file says
+    with pytest.raises(ValueError, match="mirror = 'yes' must be true or false"):
+        AdaptiveConfig(mirror="yes")

@@ -20,6 +20,7 @@ from quadrl.envs.core import CoreConfig, Failure
 from quadrl.envs.gym_envs import QuadrotorVectorEnv
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import check_history, input_width
+from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
 from quadrl.sim.vehicle import GRAVITY, MAX_RPM
 
 PRIVILEGED_WIDTH = 18
@@ -131,6 +132,11 @@ class AdaptiveConfig:
     actor reads the error shifted by the integral, in training as in flight, so it can learn to
     fly with the integrator instead of meeting it only at test time. False [chosen: as the
     paper's policies, the integral is added in flight only; not yet measured with it on]."""
+    mirror: bool = False
+    """Train on the half-turn mirror images as well (:mod:`quadrl.policy.symmetry`,
+    :func:`mirror_half`): every minibatch has a random half of its transitions mirrored, the
+    actor's rows, the actions and the critics' truth, so that the network learns the symmetry
+    the shipped controller is averaged over. False [chosen: as round 4 was trained]."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -143,8 +149,9 @@ class AdaptiveConfig:
         final = self.survival_bonus_final
         if final is not None and (isinstance(final, bool) or not isinstance(final, (int, float)) or not (math.isfinite(final) and 0.0 <= final <= 10.0)):
             raise ValueError(f"adaptive config: survival_bonus_final = {final!r} must be null or a number in [0, 10]")
-        if not isinstance(self.integral, (bool, np.bool_)):
-            raise ValueError(f"adaptive config: integral = {self.integral!r} must be true or false")
+        for name in ("integral", "mirror"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
         ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in self.ranges.items()}
         unknown = sorted(set(ranges) - set(RANGE_LIMITS))
         if unknown:
@@ -224,6 +231,37 @@ def privileged_features(core) -> np.ndarray:
     out[:, 16] = v.hover_rpm / cap
     out[:, 17] = core.dt / 0.025
     return out
+
+
+def privileged_mirror() -> tuple[np.ndarray, np.ndarray]:
+    """``(source, sign)`` of :func:`privileged_features` under the half turn: the external force's
+    x and y change sign, the motor efficiencies are relabelled as the motors are; masses, inertias
+    (quadratic in the axes), ratios, severities and the period stay."""
+    source = np.arange(PRIVILEGED_WIDTH, dtype=np.int64)
+    sign = np.ones(PRIVILEGED_WIDTH, np.float32)
+    sign[9:11] = -1.0
+    source[12:16] = 12 + ACTION_SOURCE
+    return source, sign
+
+
+def mirror_half(batch: dict, history: int, rng: np.random.Generator) -> dict:
+    """A minibatch of :class:`~quadrl.rl.sac.ReplayBuffer` transitions (torch tensors) with a random
+    half of its rows replaced by their mirror images (:data:`AdaptiveConfig.mirror`): the
+    observation rows by :func:`~quadrl.policy.symmetry.mirror_table`, the actions' motors
+    relabelled, the privileged truth by :func:`privileged_mirror`; rewards, terminations and
+    discounts are the same (the mirrored flight is the same flight). The sampled tensors are
+    fresh copies, so they are changed in place."""
+    import torch
+
+    rows = torch.from_numpy(np.flatnonzero(rng.random(len(batch["reward"])) < 0.5))
+    tables = {"obs": mirror_table(history), "next_obs": mirror_table(history),
+              "action": (ACTION_SOURCE, np.ones(len(ACTION_SOURCE), np.float32))}
+    if "privileged" in batch:
+        tables["privileged"] = tables["next_privileged"] = privileged_mirror()
+    for key, (source, sign) in tables.items():
+        value = batch[key]
+        value[rows] = value[rows][:, torch.from_numpy(source)] * torch.from_numpy(sign)
+    return batch
 
 
 class RandomizedVectorEnv(QuadrotorVectorEnv):

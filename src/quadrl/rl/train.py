@@ -32,7 +32,7 @@ from quadrl.envs.wrappers import VelocityCommandVectorEnv
 from quadrl.io import ViewReader, atomic_write_checked, read_checked, write_csv
 from quadrl.policy.file import save_policy
 from quadrl.rl import state_tree
-from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts
+from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half
 from quadrl.rl.sac import SAC, ReplayBuffer, SACConfig
 
 CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
@@ -263,7 +263,10 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             state.update_credit -= due
             for _ in range(finished * c.gradient_steps_per_episode + due):
                 if state.buffer.size >= c.batch_size and state.env_steps >= c.initial_random_steps:
-                    state.losses = state.agent.update(state.buffer.sample(c.batch_size, state.rng))
+                    batch = state.buffer.sample(c.batch_size, state.rng)
+                    if config.adaptive is not None and config.adaptive.mirror:
+                        batch = mirror_half(batch, config.adaptive.history, state.rng)
+                    state.losses = state.agent.update(batch)
                     state.gradient_steps += 1
             if by_steps:
                 bar.update(state.env_steps - steps_before)
