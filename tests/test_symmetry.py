@@ -17,7 +17,7 @@ from quadrl.deploy.c_export import CFLAGS, CPolicy, compile_shared
 from quadrl.deploy.onnx_export import SYMMETRY_KEY, OnnxController, onnx_metadata
 from quadrl.deploy.parity import record_flights, shadow_window
 from quadrl.envs.observation import Measurement
-from quadrl.pipeline.ship import _save_with
+from quadrl.pipeline.ship import save_with
 from quadrl.policy.file import load_policy
 from quadrl.policy.history import input_width
 from quadrl.policy.symmetry import ACTION_SOURCE, OBS_SIGN, mirror_rows, mirror_table, symmetry_from_metadata
@@ -30,7 +30,7 @@ DT = 1.0 / 40.0
 @pytest.fixture(scope="module")
 def symmetric_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("symmetry") / "adaptive-sym.safetensors"
-    _save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": "half-turn"}, path)
+    save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": "half-turn"}, path)
     return path
 
 
@@ -135,7 +135,7 @@ def test_bad_symmetry_metadata_is_one_line(symmetric_file, tmp_path):
     assert meta["symmetry"] == "half-turn"
     bad = tmp_path / "bad.safetensors"
     with pytest.raises(ValueError, match="must be one of"):
-        _save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": True}, bad)
+        save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": True}, bad)
     assert not bad.exists()
 
 
@@ -147,7 +147,7 @@ def test_a_symmetric_fully_learned_policy_exports_too(tmp_path, integral):
     from quadrl.deploy.parity import replay
 
     path = tmp_path / "fl-sym.safetensors"
-    _save_with(shipped_policy_path("fully-learned"), "fully-learned", {"symmetry": "half-turn"}, path)
+    save_with(shipped_policy_path("fully-learned"), "fully-learned", {"symmetry": "half-turn"}, path)
     reference = LearnedController("fully-learned", path, integral=integral)
     assert reference.symmetry == "half-turn"
     obs = record_flights(LearnedController("fully-learned"), tests=4).obs[:300]

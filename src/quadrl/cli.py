@@ -73,7 +73,7 @@ INTEGRAL_HELP = ("learned controllers: fly the network alone, as the paper does,
 SYMMETRY_HELP = ("learned controllers: fly the network as trained, without the mirror average its policy file asks "
                  "for (the shipped adaptive one: quadrl.policy.symmetry; default: as the file says)")
 POLICY_HELP = ("a policy file of `quadrl train` (policy.safetensors) for a learned controller (fully-learned, fixed, "
-               "cascade); refused for the others (default: the controller's shipped policy)")
+               "cascade, adaptive); refused for the others (default: the controller's shipped policy)")
 GAINS_HELP = ("a gains file of `quadrl tune` or a shipped name (paper-pose, ...) for pose-pid or velocity-pid, or for "
               "the cascade's velocity PID (instead of the gains its policy was trained with); refused for the others "
               "(default: the shipped tuned gains)")

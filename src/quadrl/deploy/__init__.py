@@ -63,8 +63,8 @@ def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None
     pretend to store it. ``control_hz`` (ONNX and C): the rate the export's state is stepped at
     (the integral, the cascade's PID, the adaptive window's period entry), 40 Hz by default; the
     adaptive controller was trained at 40 and 100 Hz. ``symmetry`` (ONNX and C): the mirror average
-    the policy file asks for (:mod:`quadrl.policy.symmetry`; default) or the network as trained. The output paths are checked before the
-    policy is read, so a bad ``out`` fails at once."""
+    the policy file asks for (:mod:`quadrl.policy.symmetry`; default) or the network as trained. The
+    output paths are checked before the policy is read, so a bad ``out`` fails at once."""
     if controller not in EXPORTABLE:
         raise ValueError(f"controller {controller!r} cannot be exported; choose one of {list(EXPORTABLE)}")
     if not isinstance(integral, bool):
@@ -72,8 +72,8 @@ def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None
     if not isinstance(symmetry, bool):
         raise ValueError(f"symmetry = {symmetry!r} must be True or False")
     if fmt == "safetensors" and not symmetry:
-        raise ValueError("a safetensors policy file keeps the symmetry its metadata asks for; fly it without with "
-                         "quadrl.controllers.load(NAME, policy=PATH, symmetry=False)")
+        raise ValueError("a safetensors policy file keeps the symmetry its metadata asks for; fly the network as "
+                         "trained with quadrl.controllers.load(NAME, policy=PATH, symmetry=False)")
     if fmt == "safetensors" and control_hz is not None:
         raise ValueError("a safetensors policy file holds the network alone, which has no control rate; "
                          "--control-hz is for onnx and c")

@@ -114,8 +114,9 @@ def window_constants(history: int, dt_s: float = CONTROL_DT_S) -> dict:
 def symmetry_rule(history: int | None) -> str:
     """The averaged action in words, for the exports' doc strings and headers."""
     row = "the 12 values" if history is None else "the window's row"
+    motors = ", ".join(str(int(k)) for k in ACTION_SOURCE)
     return ("the network's action averaged with its mirror image under the half turn (quadrl.policy.symmetry): "
-            f"0.5 * (a + b[2, 3, 0, 1]), b the network's action on {row} mirrored as in[source[k]] * sign[k], "
+            f"0.5 * (a + b[{motors}]), b the network's action on {row} mirrored as in[source[k]] * sign[k], "
             "the observation (e_x, e_y, phi, theta, u, v, p, q) negated and the past actions' motors 1 <-> 3, 2 <-> 4")
 
 

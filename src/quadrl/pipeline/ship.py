@@ -55,7 +55,7 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
         symmetry_from_metadata({"symmetry": symmetry}, name, where="--symmetry")
         flown["symmetry"] = symmetry
     if flown:
-        _save_with(policy, name, flown, target)
+        save_with(policy, name, flown, target)
     else:
         shutil.copyfile(policy, target)
     with open(run_dir / "metrics.csv", newline="") as f:
@@ -76,7 +76,7 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     return target
 
 
-def _save_with(policy: Path, name: str, flown: dict, target: Path) -> None:
+def save_with(policy: Path, name: str, flown: dict, target: Path) -> None:
     """``policy``'s actor and metadata, with ``flown`` (``position_integral``, ``symmetry``) added,
     as ``target`` (save_policy refuses to write a file load_policy would not read)."""
     from quadrl.policy.file import save_policy
