@@ -644,7 +644,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            "/* QUADRL_POLICY_INPUT_SIZE and QUADRL_POLICY_HISTORY, for bindings. */",
            "int quadrl_policy_input_size(void);",
            "int quadrl_policy_history(void);"]),
-        *([f"/* The window after the last step, as the ONNX export's window state: o_(t-1) .. o_(t-K) (12 each),",
+        *(["/* The window after the last step, as the ONNX export's window state: o_(t-1) .. o_(t-K) (12 each),",
            " * a_(t-1) .. a_(t-K) (4 each), then 1 once a step was taken since the reset (else 0). */",
            f"#define QUADRL_POLICY_WINDOW_SIZE {window_size(history)}",
            "void quadrl_policy_window(const quadrl_policy_state *s, float out[QUADRL_POLICY_WINDOW_SIZE]);"]
