@@ -39,9 +39,11 @@ HALF_TURN = "half-turn"
 SYMMETRIES = (HALF_TURN,)
 
 OBS_SIGN = np.array([-1, -1, 1, 1, -1, -1, -1, -1, 1, -1, -1, 1], np.float32)
-"""``M`` on one SPEC 3 observation: the sign of each of its 12 entries under the half turn."""
+"""``M`` on one SPEC 3 observation: the sign of each of its 12 entries under the half turn [derived:
+world turned by pi, body relabelled; checked against the simulator in tests/test_symmetry.py]."""
 ACTION_SOURCE = np.array([2, 3, 0, 1], np.int64)
-"""``P`` on the motor actions: mirrored action ``k`` is action ``ACTION_SOURCE[k]``."""
+"""``P`` on the motor actions: mirrored action ``k`` is action ``ACTION_SOURCE[k]`` [derived: SPEC 1's
+plus frame, motor 1 on +y, 2 on -x, 3 on -y, 4 on +x; 1 and 3 spin alike]."""
 
 SYMMETRIC_CONTROLLERS = ("fully-learned", "fixed", "adaptive")
 """The learned controllers whose actions are the four motors (the cascade's are velocity setpoints)."""

@@ -253,6 +253,8 @@ def mirror_half(batch: dict, history: int, rng: np.random.Generator) -> dict:
     fresh copies, so they are changed in place."""
     import torch
 
+    # Half the rows [chosen: each transition and its image equally likely, as under a symmetric
+    # distribution of flights].
     rows = torch.from_numpy(np.flatnonzero(rng.random(len(batch["reward"])) < 0.5))
     tables = {"obs": mirror_table(history), "next_obs": mirror_table(history),
               "action": (ACTION_SOURCE, np.ones(len(ACTION_SOURCE), np.float32))}
