@@ -50,14 +50,18 @@ def test_reproduce_has_the_robustness_section(tiny_report):
         rows = list(csv.DictReader(f))
     assert {r["axis"] for r in rows} == set(AXES)
     assert all(int(r["tests"]) == 2 for r in rows)
-    for name in ("agile", "stress", "randomization"):
+    for name in ("agile", "stress", "randomization", "separation"):
         assert (out / "tables" / f"{name}.csv").stat().st_size > 0
+    with open(out / "tables" / "separation.csv", newline="") as f:
+        compared = [r["controller"] for r in csv.DictReader(f)]
+    assert "adaptive" in compared  # the controllers flown beside the paper's three (stress_figure.LABELS)
     for controller in CONTROLLERS:
         for experiment in ("agile-waypoint", "agile-payload"):
             summary = json.loads((out / "experiments" / controller / experiment / "summary.json").read_text())
             assert summary["control_hz"] == 100.0 and summary["vehicles"].startswith("agile-")
     report = (out / "report.md").read_text()
     assert "## Beyond the paper: robustness" in report and "## Beyond the paper: agile vehicles" in report
+    assert "## Beyond the paper: where the other controllers part from the paper's" in report
 
 
 def test_reproduce_writes_every_file(tiny_report):

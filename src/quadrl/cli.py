@@ -132,6 +132,10 @@ def cmd_stress(args: argparse.Namespace) -> int:
             cells = [f"{r['level']:g}: {r['success_rate']:.0%}" for r in meta["rows"]
                      if r["controller"] == controller and r["axis"] == axis]
             print(f"{LABELS.get(controller, controller):18s} {axis:14s} " + "  ".join(cells))
+    from quadrl.eval.separation import summary_lines
+
+    for result in meta["separation"].values():
+        print("\n".join(summary_lines(result)))
     print(f"wrote {args.out}/stress.csv, stress.json and stress.png in {meta['wall_time_s'] / 60:.1f} min")
     return 0
 
@@ -501,7 +505,8 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Fly the payload course with the paper's disturbances plus one effect at a time, "
                                     "at every level of its ladder, for every controller; the same tests for all "
                                     "(paired). Writes stress.csv (success rates with Wilson 95%% intervals), "
-                                    "stress.json (command, commit, ladders, thresholds, wall time) and stress.png.")
+                                    "stress.json (command, commit, ladders, thresholds, wall time, and for each controller beside the paper's "
+                                    "three the levels where it parts from them: python -m quadrl.eval.separation) and stress.png.")
     _arg(sr, "--controllers", nargs="+", choices=names.CONTROLLERS, default=None,
          help="controllers to compare (default: fully-learned cascade fixed pose-pid, and raptor when installed)")
     _arg(sr, "--axes", nargs="+", choices=names.STRESS_AXES, default=None, help="axes to stress (default: all nine)")

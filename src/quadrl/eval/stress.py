@@ -528,7 +528,10 @@ def _run_ray(jobs: list[Job], todo: list[int], out: Path, bar) -> dict[int, dict
 
 def stress(config: StressConfig, out: str | Path, *, backend: str = "local", workers: int | None = None,
            progress: bool = True, resume: bool = False, command: str = "") -> dict:
-    """Run the suite and write ``stress.csv``, ``stress.json`` and ``stress.png`` under ``out``."""
+    """Run the suite and write ``stress.csv``, ``stress.json`` and ``stress.png`` under ``out``.
+    ``stress.json`` holds, beside the run's identity, where each controller falls below 90% and
+    50% and, for each flown beside the paper's three, :func:`~quadrl.eval.separation.separations`."""
+    from quadrl.eval.separation import separations
     from quadrl.io import git_commit, write_csv, write_json
 
     out = Path(out)
@@ -541,7 +544,7 @@ def stress(config: StressConfig, out: str | Path, *, backend: str = "local", wor
         "command": command, "commit": git_commit(), "config": {**asdict(config), "controllers": list(config.names())},
         "ladders": {a: list(config.ladder(a)) for a in config.axes},
         "axes": {a: {"unit": AXES[a].unit, "description": AXES[a].description} for a in config.axes},
-        "base_disturbances": PAPER_DISTURBANCES, "thresholds": thresholds(rows),
+        "base_disturbances": PAPER_DISTURBANCES, "thresholds": thresholds(rows), "separation": separations(rows),
         "wall_time_s": time.perf_counter() - started, "backend": backend,
     }
     write_json(out / "stress.json", meta)

@@ -8,7 +8,7 @@ The results tables sit in the README between markers, ``<!-- generated: NAME ...
 every block from those copies, and copies the figures the README shows into ``docs/figures``:
 
     .venv/bin/python -m quadrl.report.readme update [--results results] [--readme README.md]
-    .venv/bin/python -m quadrl.report.readme effects|axes|stress STRESS_CSV
+    .venv/bin/python -m quadrl.report.readme effects|axes|stress|separation STRESS_CSV
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ GENERATED = {
     "waypoint": "tables/waypoint.csv",
     "payload": "tables/payload.csv",
     "stress": "stress/stress.csv",
+    "separation": "stress/stress.csv",
 }
 """README block name -> the results file (relative to the results folder) it is made of: the
 tables of ``quadrl reproduce --out results``, and ``quadrl stress --out results/stress``."""
@@ -72,6 +73,18 @@ def stress_markdown(path: str | Path) -> str:
     return _markdown(out)
 
 
+def separation_markdown(path: str | Path) -> str:
+    """A ``stress.csv``'s controllers beside the paper's three: the issue's stress criterion
+    (:mod:`quadrl.eval.separation`)."""
+    from quadrl.eval.separation import read_rows, separation_rows
+    from quadrl.report.stress_figure import LABELS
+
+    rows = separation_rows(read_rows(path), LABELS)
+    if not rows:
+        raise ValueError(f"{path} holds no controller beside the paper's fully-learned, cascade and pose-pid with all three flown")
+    return _markdown(rows)
+
+
 def results_markdown(name: str, results: str | Path = "results") -> str:
     """The README block ``name`` (of :data:`GENERATED`) as the results folder's file gives it."""
     from quadrl.report.tables import markdown
@@ -80,10 +93,12 @@ def results_markdown(name: str, results: str | Path = "results") -> str:
         raise ValueError(f"README block {name!r} is not generated; generated blocks: {sorted(GENERATED)}")
     path = Path(results) / GENERATED[name]
     if not path.is_file():
-        command = f"quadrl stress --out {path.parent}" if name == "stress" else f"quadrl reproduce --out {results}"
+        command = f"quadrl stress --out {path.parent}" if name in ("stress", "separation") else f"quadrl reproduce --out {results}"
         raise ValueError(f"{path} does not exist; run `{command}` first")
     if name == "stress":
         return stress_markdown(path)
+    if name == "separation":
+        return separation_markdown(path)
     with open(path, newline="") as f:
         return markdown(list(csv.DictReader(f)))
 
@@ -141,8 +156,8 @@ def update_readme(readme: str | Path = "README.md", results: str | Path = "resul
 def main() -> None:
     parser = argparse.ArgumentParser(description="print a README table from the code or a result file, "
                                                  "or update the README's generated blocks from a results folder")
-    parser.add_argument("table", choices=("effects", "axes", "stress", "update"))
-    parser.add_argument("path", nargs="?", help="stress: the stress.csv to tabulate")
+    parser.add_argument("table", choices=("effects", "axes", "stress", "separation", "update"))
+    parser.add_argument("path", nargs="?", help="stress, separation: the stress.csv to tabulate")
     parser.add_argument("--results", default="results", help="update: quadrl reproduce's output folder (default %(default)s)")
     parser.add_argument("--readme", default="README.md", help="update: the README to rewrite (default %(default)s)")
     parser.add_argument("--kept", default=DOCS_RESULTS, help="update: where the blocks' source files are kept (default %(default)s)")
@@ -153,10 +168,13 @@ def main() -> None:
         except ValueError as e:
             parser.exit(2, f"error: {e}\n")
         print(f"{args.readme}: " + (f"rewrote {', '.join(changed)}" if changed else "already in step") + f" with {args.results} (kept in {args.kept})")
-    elif args.table == "stress":
+    elif args.table in ("stress", "separation"):
         if not args.path:
-            parser.error("stress needs the path of a stress.csv")
-        print(stress_markdown(args.path))
+            parser.error(f"{args.table} needs the path of a stress.csv")
+        try:
+            print(stress_markdown(args.path) if args.table == "stress" else separation_markdown(args.path))
+        except ValueError as e:
+            parser.exit(2, f"error: {e}\n")
     else:
         print(effects_markdown() if args.table == "effects" else axes_markdown())
 

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from quadrl.envs.tasks import TASKS
 from quadrl.eval.protocol import EvaluationConfig, evaluate
+from quadrl.eval.separation import HARDEST, MARGIN, separation_rows
 from quadrl.eval.stress import AXES, StressConfig, stress
 from quadrl.report import document
 from quadrl.report.stress_figure import LABELS
@@ -160,6 +161,7 @@ def run_robustness(config, out: str | Path, *, progress: bool = True, resume: bo
         "agile": agile_rows(agile),
         "stress": stress_rows(suite["rows"], suite["thresholds"]),
         "randomization": randomization_rows(suite["rows"]),
+        "separation": separation_rows(suite["rows"], LABELS),
     }
     for name, rows in tables.items():
         if rows:
@@ -184,6 +186,14 @@ def sections(robust: dict) -> list[document.Section]:
             f"vehicle that cannot hover at the motor cap); shaded: Wilson 95% intervals (at {n} tests, up to ±14 points). "
             f"`quadrl stress` runs the same suite with 200 tests per level.",
             robust["tables"]["stress"], [("stress.png", "Success rate against severity, one panel per axis.")]),
+        *([document.Section(
+            "Beyond the paper: where the other controllers part from the paper's",
+            f"For each controller beside the paper's three (fully learned, cascade, pose PID), issue 13's stress criterion "
+            f"on this suite: the cells, the {HARDEST} hardest levels of each axis, where its success rate is at least "
+            f"{MARGIN * 100:g} points above the best of the three, and the levels where it is below the fully learned "
+            f"policy's Wilson interval ({n} tests a level; `quadrl stress` at 200 tests is the one to quote; "
+            f"`python -m quadrl.eval.separation STRESS_CSV`).",
+            robust["tables"]["separation"])] if robust["tables"].get("separation") else []),
         document.Section(
             "Beyond the paper: where does domain randomization pay?",
             "The policy trained on the fixed vehicle against the one trained on the randomized vehicles, at every "
