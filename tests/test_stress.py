@@ -87,6 +87,26 @@ def test_a_job_of_another_protocol_is_not_reused(tmp_path):
     assert load_job(job_path(tmp_path, job), other) is None
 
 
+def test_a_reshipped_policy_is_flown_again(tmp_path, monkeypatch):
+    # The key of a shipped controller's job covers the bytes of the files it loads by default, so
+    # `--resume` after shipping another policy (or tuning other gains) does not reuse old counts.
+    import quadrl.controllers.learned as learned
+    from quadrl.io import write_json
+
+    shipped = tmp_path / "adaptive.safetensors"
+    shipped.write_bytes(b"round 4")
+    monkeypatch.setattr(learned, "shipped_policy_path", lambda name: shipped)
+    job = Job("adaptive", "noise", (0.05,), 2, "payload-experiment", None, 0)
+    pid = Job("pose-pid", "noise", (0.05,), 2, "payload-experiment", None, 0)
+    record = {"job": job.identity(), "key": job.key, "wall_time_s": 0.0, "counts": [{"tests": 2, "successes": 2}]}
+    write_json(job_path(tmp_path, job), record)
+    assert load_job(job_path(tmp_path, job), job) is not None
+    pid_key = pid.key
+    shipped.write_bytes(b"round 5")
+    assert load_job(job_path(tmp_path, job), job) is None
+    assert pid.key == pid_key  # the PID's own shipped gains did not change
+
+
 def test_wilson_interval():
     lo, hi = wilson(50, 100)
     assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)

@@ -9,6 +9,7 @@ paper and ``adaptive`` (history-based, both vehicle families; ``policy=PATH`` fo
 from __future__ import annotations
 
 import inspect
+from pathlib import Path
 from typing import Callable
 
 from quadrl.controllers.base import Controller, HoverController, Targets
@@ -40,6 +41,31 @@ _FACTORIES: dict[str, Callable[..., Controller]] = {
     "adaptive": _learned("adaptive"),
     "raptor": _raptor,
 }
+
+
+_SHIPPED_GAINS = {"pose-pid": ("tuned-pose",), "velocity-pid": ("tuned-velocity",), "cascade": ("tuned-velocity",)}
+"""The shipped gains each controller flies by default (the cascade's velocity PID, where its policy
+file records none)."""
+
+
+def shipped_files(name: str) -> tuple[Path, ...]:
+    """The files ``load(name)`` reads by default (policy, gains, RAPTOR's checkpoint), so that a
+    cached result of the shipped controller can tell it was flown with other ones (a re-shipped
+    policy). Empty for ``hover``, a registered controller and RAPTOR without its extra."""
+    from quadrl.controllers.gains import shipped_gains_path
+
+    files = [shipped_gains_path(g) for g in _SHIPPED_GAINS.get(name, ())]
+    if name in ("fully-learned", "fixed", "cascade", "adaptive"):
+        from quadrl.controllers.learned import shipped_policy_path
+
+        files.insert(0, shipped_policy_path(name))
+    elif name == "raptor":
+        import importlib.util
+
+        spec = importlib.util.find_spec("foundation_policy")
+        if spec is not None and spec.origin:
+            files.append(Path(spec.origin).parent / "blob" / "checkpoint.h5")
+    return tuple(files)
 
 
 def available() -> list[str]:
@@ -78,4 +104,4 @@ def load(name: str, **kwargs) -> Controller:
     return factory(**kwargs)
 
 
-__all__ = ["Controller", "HoverController", "PosePID", "Targets", "VelocityPID", "available", "load", "register"]
+__all__ = ["Controller", "HoverController", "PosePID", "Targets", "VelocityPID", "available", "load", "register", "shipped_files"]

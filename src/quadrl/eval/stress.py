@@ -235,11 +235,17 @@ class Job:
     @property
     def key(self) -> str:
         """What makes a job's file valid for this protocol (its content, not its name): the
-        fields and the bytes of a policy or gains file (edited in place, it no longer fits)."""
+        fields, the bytes of a policy or gains file (edited in place, it no longer fits) and of
+        the shipped files the controller reads otherwise (a re-shipped policy is flown again)."""
+        from quadrl.controllers import shipped_files
+
         identity = self.identity()
         for k in ("policy", "gains"):
             if k in identity:
                 identity[f"{k}_sha256"] = _file_digest(identity[k])
+        shipped = [_file_digest(str(p)) for p in shipped_files(self.controller)]
+        if shipped:
+            identity["shipped_sha256"] = shipped
         return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
 
     @property

@@ -50,10 +50,9 @@ def robustness_controllers(controllers: tuple[str, ...]) -> tuple[str, ...]:
 
 def _fingerprint(config, name: str) -> str:
     if name == "raptor":
-        import importlib.util
+        from quadrl.controllers import shipped_files
 
-        spec = importlib.util.find_spec("foundation_policy")
-        blob = Path(spec.origin).parent / "blob" / "checkpoint.h5"
+        (blob,) = shipped_files("raptor")
         return hashlib.sha256(blob.read_bytes()).hexdigest()[:16]
     from quadrl.report.experiments import fingerprint
 
