@@ -64,6 +64,7 @@ for command in commands:
         except SystemExit as exit_:
             assert exit_.code == 0, (command, exit_.code)
     assert 'usage: quadrl' in out.getvalue(), command
+    assert '%%' not in out.getvalue(), (command, 'a doubled percent sign: argparse formats help, not descriptions')
 print(len(commands), [m for m in {HEAVY!r} if m in sys.modules])
 """
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

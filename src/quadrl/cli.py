@@ -504,7 +504,7 @@ def build_parser() -> argparse.ArgumentParser:
     sr = sub.add_parser("stress", help="robustness suite: success against severity of each disturbance (SPEC 10)",
                         description="Fly the payload course with the paper's disturbances plus one effect at a time, "
                                     "at every level of its ladder, for every controller; the same tests for all "
-                                    "(paired). Writes stress.csv (success rates with Wilson 95%% intervals), "
+                                    "(paired). Writes stress.csv (success rates with Wilson 95% intervals), "
                                     "stress.json (command, commit, ladders, thresholds, wall time, and for each controller beside the paper's "
                                     "three the levels where it parts from them: python -m quadrl.eval.separation) and stress.png.")
     _arg(sr, "--controllers", nargs="+", choices=names.CONTROLLERS, default=None,
