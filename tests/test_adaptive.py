@@ -584,3 +584,38 @@ def test_training_with_the_mirror_trains_and_records_it(tmp_path):
     assert c.metadata["adaptive"]["mirror"] is True and c.symmetry is None  # trained with it; flown as the file says
     with pytest.raises(ValueError, match="mirror = 'yes' must be true or false"):
         AdaptiveConfig(mirror="yes")
+
+
+@pytest.mark.parametrize("vehicles, hz", [("training", 40.0), ("agile", 100.0)])
+def test_the_privileged_mirror_is_the_mirrored_flights_truth(vehicles, hz):
+    """Vehicle 1 flies vehicle 0's flight turned by pi about the target's vertical: its start
+    mirrored, its faulty motor relabelled (motor 1 <-> 3, 2 <-> 4), its steady wind turned, its
+    motor commands relabelled. Its observation is vehicle 0's under the mirror table and its
+    privileged truth vehicle 0's under :func:`privileged_mirror` at every step, on both vehicle
+    families: the critics' half of ``AdaptiveConfig.mirror`` checked against the physics."""
+    from quadrl.envs.core import QuadrotorCore
+    from quadrl.envs.tasks import WaypointTask
+    from quadrl.policy.symmetry import ACTION_SOURCE, OBS_SIGN
+    from quadrl.rl.adaptive import NEUTRAL_EFFECTS, privileged_features, privileged_mirror
+
+    core = QuadrotorCore(WaypointTask(50), 2, CoreConfig(hz, vehicles, dict(NEUTRAL_EFFECTS)))  # every effect, as in training
+    core.seed(0, 3)
+    core.reset(np.array([0]))
+    drawn = {k: np.repeat(getattr(core.vehicles, k)[0], 2) for k in ("d", "r", "L", "m")}
+    if core.vehicles.agile[0]:
+        drawn["f"] = np.repeat(core.vehicles.motor_fraction[0], 2)
+    start, euler = np.array([0.4, -0.3, 0.2]), np.array([0.1, -0.05, 0.3])
+    faulty = 1  # motor 2 of vehicle 0, so motor 4 of its image
+    core.reset(np.array([0, 1]), {
+        "vehicle": drawn, "position": np.stack([start, start * [-1, -1, 1]]), "euler": np.stack([euler, euler * [-1, -1, 1]]),
+        "disturbances": {"motor_fault": {"efficiency": 0.6, "motor": [faulty + 1, ACTION_SOURCE[faulty] + 1]},
+                         "wind": {"mean": [[0.08, -0.05, 0.01], [-0.08, 0.05, 0.01]]}}})
+    source, sign = privileged_mirror()
+    rng = np.random.default_rng(4)
+    for step in range(30):
+        obs, truth = core.observe(), privileged_features(core)
+        np.testing.assert_allclose(obs[1], obs[0] * OBS_SIGN, atol=1e-7, err_msg=f"observation, step {step}")
+        np.testing.assert_allclose(truth[1], truth[0][source] * sign, atol=1e-6, err_msg=f"privileged truth, step {step}")
+        action = rng.uniform(-0.2, 0.2, 4)
+        core.step(np.stack([action, action[ACTION_SOURCE]]))
+    assert truth[0][12 + faulty] == pytest.approx(0.6) and truth[1][12 + ACTION_SOURCE[faulty]] == pytest.approx(0.6)
