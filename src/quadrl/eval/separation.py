@@ -63,7 +63,7 @@ def separation(rows: list[dict], controller: str, *, peers: tuple[str, ...] = PE
             known = {p: r for p, r in rates.items() if not math.isnan(r)}
             best = max(known, key=known.get) if known else None
             best_rate = known[best] if best else float("nan")
-            # A 0.1 margin over a rate of 0.54 is 0.64 in decimal arithmetic: round before comparing.
+            # 0.57 - 0.47 is 0.09999999999999998 in binary floating point: round before comparing.
             met = not math.isnan(rate) and best is not None and round(rate - best_rate, 9) >= margin
             cells.append({"axis": axis, "level": level, "success_rate": rate, "best_peer": best,
                           "best_peer_rate": best_rate, "met": met})
