@@ -151,8 +151,11 @@ def test_course_schedule_follows_the_seed():
     np.testing.assert_array_equal(ta.load_factor, tb.load_factor)
 
 
-def test_randomized_env_draws_conditions_per_episode_within_ranges():
-    config = AdaptiveConfig()
+@pytest.mark.parametrize("balanced", [False, True])
+def test_randomized_env_draws_conditions_per_episode_within_ranges(balanced):
+    """The effects within their ranges, and every loaded vehicle able to climb at its cap by the
+    feasibility check's count of motors (``AdaptiveConfig.balanced_lift``)."""
+    config = AdaptiveConfig(balanced_lift=balanced)
     env = RandomizedVectorEnv(256, "training", 40.0, config, "inertia_scale_paper")
     env.seed_randomizer(0)
     env.reset(seed=0)
@@ -169,10 +172,31 @@ def test_randomized_env_draws_conditions_per_episode_within_ranges():
     cap = env.core.effects["rpm_max"].values["rpm"]
     fault = env.core.effects["motor_fault"].values["efficiency"]
     weight = env.core.task.loaded_mass(env.core) * GRAVITY
-    ratio = (3.0 + fault) * v.thrust_coeff * cap**2 / weight
-    empty_at_full_speed = (3.0 + fault) * v.thrust_coeff * 10646.0**2 / (v.m * GRAVITY)
+    motors = 2.0 + 2.0 * fault if balanced else 3.0 + fault  # with the torques balanced, or the others at full
+    ratio = motors * v.thrust_coeff * cap**2 / weight
+    empty_at_full_speed = motors * v.thrust_coeff * 10646.0**2 / (v.m * GRAVITY)
     assert np.all(ratio >= np.minimum(config.min_thrust_to_weight, empty_at_full_speed) * (1 - 1e-9))
     assert np.mean(cap < 10646.0) > 0.1 and np.mean(env.core.task.load_factor > 1.0) > 0.5
+
+
+def test_balanced_lift_lightens_loads_and_raises_caps_only_for_weak_motors():
+    """The same draws under both counts: with the torques balanced a vehicle with a weak motor gets
+    a load no heavier and a cap no lower, some strictly; a vehicle without a fault is unchanged."""
+    cores = []
+    for balanced in (False, True):
+        env = RandomizedVectorEnv(512, "training", 40.0, AdaptiveConfig(balanced_lift=balanced), "inertia_scale_paper")
+        env.seed_randomizer(0)
+        env.reset(seed=0)
+        cores.append(env.core)
+    fault = cores[0].effects["motor_fault"].values["efficiency"]
+    np.testing.assert_array_equal(fault, cores[1].effects["motor_fault"].values["efficiency"])
+    load = [c.task.load_factor for c in cores]
+    cap = [c.effects["rpm_max"].values["rpm"] for c in cores]
+    assert np.all(load[1] <= load[0]) and np.all(cap[1] >= cap[0])
+    healthy = fault >= 1.0
+    np.testing.assert_array_equal(load[1][healthy], load[0][healthy])
+    np.testing.assert_array_equal(cap[1][healthy], cap[0][healthy])
+    assert np.any(load[1] < load[0]) or np.any(cap[1] > cap[0])
 
 
 def test_training_env_rows_privileged_and_discounts():
@@ -584,6 +608,8 @@ def test_training_with_the_mirror_trains_and_records_it(tmp_path):
     assert c.metadata["adaptive"]["mirror"] is True and c.symmetry is None  # trained with it; flown as the file says
     with pytest.raises(ValueError, match="mirror = 'yes' must be true or false"):
         AdaptiveConfig(mirror="yes")
+    with pytest.raises(ValueError, match="balanced_lift = 1 must be true or false"):
+        AdaptiveConfig.from_dict({"balanced_lift": 1})
 
 
 @pytest.mark.parametrize("vehicles, hz", [("training", 40.0), ("agile", 100.0)])

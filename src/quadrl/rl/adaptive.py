@@ -132,6 +132,13 @@ class AdaptiveConfig:
     actor reads the error shifted by the integral, in training as in flight, so it can learn to
     fly with the integrator instead of meeting it only at test time. False [chosen: as the
     paper's policies, the integral is added in flight only; not yet measured with it on]."""
+    balanced_lift: bool = False
+    """Count the lift a vehicle with a weak motor has with its roll and pitch torques balanced
+    (the weak motor's opposite matched to it: ``2 + 2 f`` motors of lift, ``f`` the weak one's
+    efficiency) in the ``min_thrust_to_weight`` check, instead of every other motor at its cap
+    (``3 + f``), which admits loads and caps that cannot be flown level (README, round 5). The yaw
+    torque is left unbalanced, as a vehicle with a weak motor must let its yaw go. False [chosen:
+    as round 4 was trained; not yet measured with it on]."""
     mirror: bool = False
     """Train on the half-turn mirror images as well (:mod:`quadrl.policy.symmetry`,
     :func:`mirror_half`): every minibatch has a random half of its transitions mirrored, the
@@ -149,7 +156,7 @@ class AdaptiveConfig:
         final = self.survival_bonus_final
         if final is not None and (isinstance(final, bool) or not isinstance(final, (int, float)) or not (math.isfinite(final) and 0.0 <= final <= 10.0)):
             raise ValueError(f"adaptive config: survival_bonus_final = {final!r} must be null or a number in [0, 10]")
-        for name in ("integral", "mirror"):
+        for name in ("integral", "balanced_lift", "mirror"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
         ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in self.ranges.items()}
@@ -200,6 +207,14 @@ def _range_of(name: str, value) -> "Range":
     if not {"lo", "hi"} <= set(value) <= known:
         raise ValueError(f"adaptive config: ranges[{name!r}] = {value!r} must give lo and hi, and may give p and log")
     return Range(**value)
+
+
+def usable_motors(efficiency: np.ndarray, balanced: bool) -> np.ndarray:
+    """Motors' worth of lift at the cap with one motor at ``efficiency``: the other three at full
+    (``3 + f``), or with the weak motor's opposite matched for the roll and pitch balance
+    (``2 + 2 f``; :attr:`AdaptiveConfig.balanced_lift`)."""
+    f = np.minimum(efficiency, 1.0)
+    return 2.0 + 2.0 * f if balanced else 3.0 + f
 
 
 NEUTRAL_EFFECTS = {"inertia_scale": 1.0, "latency": 0, "motor_delay": 0.0, "rpm_max": MAX_RPM, "motor_fault": 1.0,
@@ -303,7 +318,7 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         # able to climb (thrust-to-weight >= min_thrust_to_weight); a load beyond that is lightened,
         # then a cap too low for it is raised.
         v, task, ratio = self.core.vehicles, self.core.task, self.adaptive.min_thrust_to_weight
-        lift_per_rpm2 = (3.0 + np.minimum(fault, 1.0)) * v.thrust_coeff[index]
+        lift_per_rpm2 = usable_motors(fault, self.adaptive.balanced_lift) * v.thrust_coeff[index]
         empty_weight = task.empty_mass[index] * GRAVITY
         task.load_factor[index] = np.clip(lift_per_rpm2 * MAX_RPM**2 / (ratio * empty_weight), 1.0, task.load_factor[index])
         needed = np.sqrt(ratio * task.load_factor[index] * empty_weight / lift_per_rpm2)
