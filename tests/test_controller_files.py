@@ -140,13 +140,17 @@ def test_stress_job_key_covers_the_file_and_its_bytes(tmp_path):
     path, _ = _policy(tmp_path / "mine.safetensors")
     base = Job("fully-learned", "latency", (0,), 2, "payload-experiment", None, 0)
     mine = Job("fully-learned", "latency", (0,), 2, "payload-experiment", None, 0, policy=str(path))
-    # A job without files keeps the identity and key of the jobs written before these options.
+    # A job without files keeps the identity of the jobs written before these options; its key
+    # covers the shipped policy's bytes (a re-shipped policy is flown again).
     from dataclasses import asdict
     import hashlib
 
+    from quadrl.controllers.learned import shipped_policy_path
+
     old = {k: v for k, v in asdict(base).items() if k not in ("policy", "gains")}
     assert base.identity() == old
-    assert base.key == hashlib.sha256(json.dumps(old, sort_keys=True).encode()).hexdigest()[:16]
+    shipped = [hashlib.sha256(shipped_policy_path("fully-learned").read_bytes()).hexdigest()]
+    assert base.key == hashlib.sha256(json.dumps({**old, "shipped_sha256": shipped}, sort_keys=True).encode()).hexdigest()[:16]
     key = mine.key
     assert key != base.key
     assert Job("fully-learned", "latency", (0,), 2, "payload-experiment", None, 0, gains="paper-velocity").key not in (key, base.key)
