@@ -10,7 +10,7 @@ import re
 import pytest
 
 from quadrl.cli import main
-from quadrl.eval.stress import AXES, Job, StressConfig, job_path, load_job, parse_levels, rows_from, run_job, thresholds, wilson
+from quadrl.eval.stress import AXES, Job, StressConfig, job_path, job_problem, load_job, parse_levels, rows_from, run_job, thresholds, wilson
 
 COLUMNS = ["controller", "axis", "level", "tests", "successes", "infeasible", "success_rate", "ci_low", "ci_high"]
 
@@ -60,7 +60,7 @@ def test_counts_are_deterministic_paired_and_batch_independent():
     assert first["counts"][0]["successes"] == sum(r["success"] for r in rows)
 
 
-def test_resume_reuses_whole_jobs_and_reruns_damaged_ones(small_run, tmp_path):
+def test_resume_reuses_whole_jobs_and_reruns_damaged_ones(small_run, tmp_path, capsys):
     import shutil
 
     out = tmp_path / "copy"
@@ -74,6 +74,9 @@ def test_resume_reuses_whole_jobs_and_reruns_damaged_ones(small_run, tmp_path):
     assert _read(out / "stress.csv") == before
     assert (out / "jobs" / "hover-rpm_max.json").stat().st_mtime_ns == stamp  # reused, not flown again
     assert json.loads(victim.read_text())["counts"]  # flown again, whole
+    err = capsys.readouterr().err
+    assert "stress --resume: jobs/pose-pid-latency.json: unreadable (JSONDecodeError); flying it again" in err
+    assert "hover-rpm_max" not in err
 
 
 def test_a_job_of_another_protocol_is_not_reused(tmp_path):
@@ -104,6 +107,7 @@ def test_a_reshipped_policy_is_flown_again(tmp_path, monkeypatch):
     pid_key = pid.key
     shipped.write_bytes(b"round 5")
     assert load_job(job_path(tmp_path, job), job) is None
+    assert "the shipped ones, have changed since" in job_problem(job_path(tmp_path, job), job)[1]
     assert pid.key == pid_key  # the PID's own shipped gains did not change
 
 

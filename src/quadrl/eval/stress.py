@@ -20,6 +20,7 @@ import hashlib
 import json
 import math
 import os
+import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import asdict, dataclass, field
@@ -363,20 +364,29 @@ def job_path(out: Path, job: Job) -> Path:
     return out / "jobs" / f"{job.controller}-{job.axis}.json"
 
 
-def load_job(path: Path, job: Job) -> dict | None:
-    """A finished job's record, or None when it is missing, damaged or of another protocol."""
+def job_problem(path: Path, job: Job) -> tuple[dict | None, str | None]:
+    """``(record, None)`` for a finished job's file that fits ``job``, else ``(None, why)``: missing,
+    damaged, of another protocol (fields, files) or with other counts."""
     try:
         record = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(record, dict) or record.get("key") != job.key or record.get("job") != json.loads(json.dumps(job.identity())):
-        return None
+    except FileNotFoundError:
+        return None, "not flown yet"
+    except (OSError, ValueError) as err:
+        return None, f"unreadable ({type(err).__name__})"
+    if not isinstance(record, dict) or record.get("job") != json.loads(json.dumps(job.identity())):
+        return None, "another job (controller, axis, levels, tests, vehicles, rate, seed or files)"
+    if record.get("key") != job.key:
+        return None, "flown with other files (the policy or gains it names, or the shipped ones, have changed since)"
     counts = record.get("counts")
-    if not isinstance(counts, list) or len(counts) != len(job.levels):
-        return None
-    if any(not isinstance(c, dict) or c.get("tests") != job.tests for c in counts):
-        return None
-    return record
+    if not isinstance(counts, list) or len(counts) != len(job.levels) or any(
+            not isinstance(c, dict) or c.get("tests") != job.tests for c in counts):
+        return None, "its counts do not match its levels and tests"
+    return record, None
+
+
+def load_job(path: Path, job: Job) -> dict | None:
+    """A finished job's record, or None when it is missing, damaged or of another protocol."""
+    return job_problem(path, job)[0]
 
 
 def rows_from(records: list[dict]) -> list[dict]:
@@ -447,10 +457,12 @@ def run_jobs(jobs: list[Job], out: Path, *, backend: str = "local", workers: int
     records: dict[int, dict] = {}
     todo = []
     for i, job in enumerate(jobs):
-        rec = load_job(job_path(out, job), job) if resume else None
+        rec, why = job_problem(job_path(out, job), job) if resume else (None, None)
         if rec is not None:
             records[i] = rec
         else:
+            if why is not None and why != "not flown yet":
+                print(f"stress --resume: {job_path(out, job).relative_to(out)}: {why}; flying it again", file=sys.stderr, flush=True)
             todo.append(i)
     total = sum(j.flights for j in jobs)
     bar = tqdm(total=total, initial=sum(jobs[i].flights for i in records), desc="stress", unit="test",
