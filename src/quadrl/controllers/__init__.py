@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 from quadrl.controllers.base import Controller, HoverController, Targets
-from quadrl.controllers.pose_pid import PosePID, VelocityPID
+from quadrl.controllers.pose_pid import DEFAULT_POSE_GAINS, DEFAULT_VELOCITY_GAINS, PosePID, VelocityPID
 
 
 def _learned(name: str) -> Callable[..., Controller]:
@@ -43,7 +43,7 @@ _FACTORIES: dict[str, Callable[..., Controller]] = {
 }
 
 
-_SHIPPED_GAINS = {"pose-pid": ("tuned-pose",), "velocity-pid": ("tuned-velocity",), "cascade": ("tuned-velocity",)}
+_SHIPPED_GAINS = {"pose-pid": (DEFAULT_POSE_GAINS,), "velocity-pid": (DEFAULT_VELOCITY_GAINS,), "cascade": (DEFAULT_VELOCITY_GAINS,)}
 """The shipped gains each controller flies by default (the cascade's velocity PID, where its policy
 file records none)."""
 

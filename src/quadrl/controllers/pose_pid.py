@@ -83,6 +83,12 @@ def _to_motors(command: np.ndarray, yaw_cmd: np.ndarray, attitude: AttitudeLoop,
     return action
 
 
+DEFAULT_POSE_GAINS = "tuned-pose"
+"""The shipped gains the pose PID flies when given none [chosen: the CMA-ES-tuned ones, README]."""
+DEFAULT_VELOCITY_GAINS = "tuned-velocity"
+"""The shipped gains the velocity PID (the cascade's inner loop) flies when given none [chosen: tuned]."""
+
+
 class PosePID:
     """Batch pose PID. ``gains``: a :class:`PIDGains`, a gains-file path (``str`` or
     :class:`pathlib.Path`) or a shipped name (``tuned-pose``, the default, or ``paper-pose``);
@@ -92,7 +98,7 @@ class PosePID:
     name = "pose-pid"
 
     def __init__(self, gains: PIDGains | str | os.PathLike | None = None):
-        self.gains = _as_gains(gains, "pose-pid", "tuned-pose")
+        self.gains = _as_gains(gains, "pose-pid", DEFAULT_POSE_GAINS)
         self.n = 0
 
     def reset(self, n: int, dt: float) -> None:
@@ -142,7 +148,7 @@ class VelocityPID:
     name = "velocity-pid"
 
     def __init__(self, gains: PIDGains | str | os.PathLike | None = None):
-        self.gains = _as_gains(gains, "velocity-pid", "tuned-velocity")
+        self.gains = _as_gains(gains, "velocity-pid", DEFAULT_VELOCITY_GAINS)
         self.n = 0
 
     def reset(self, n: int, dt: float) -> None:

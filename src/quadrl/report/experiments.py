@@ -134,8 +134,9 @@ def fingerprint(config: ReproduceConfig, name: str) -> str:
     """What a controller's results depend on besides the protocol: its policy or gains file."""
     if name == "pose-pid":
         from quadrl.controllers.gains import shipped_gains_path
+        from quadrl.controllers.pose_pid import DEFAULT_POSE_GAINS
 
-        gains = config.pose_gains or "tuned-pose"
+        gains = config.pose_gains or DEFAULT_POSE_GAINS
         path = gains if str(gains).endswith(".json") else shipped_gains_path(gains)  # a file or a shipped name
     else:
         from quadrl.controllers.learned import shipped_policy_path

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from quadrl import __version__
 from quadrl.controllers.learned import PAPER_LEARNED, shipped_policy_path
+from quadrl.controllers.pose_pid import DEFAULT_POSE_GAINS, DEFAULT_VELOCITY_GAINS
 from quadrl.io import (
     atomic_write_bytes,
     atomic_write_text,
@@ -92,9 +93,9 @@ def tuning_logs(config: ReproduceConfig) -> dict[str, Path]:
 
     logs = {}
     if "pose-pid" in config.controllers:
-        logs["pose PID"] = gains_path(config.pose_gains or "tuned-pose").with_suffix(".log.csv")
+        logs["pose PID"] = gains_path(config.pose_gains or DEFAULT_POSE_GAINS).with_suffix(".log.csv")
     if "cascade" in config.controllers and "cascade" not in config.policies:
-        logs["velocity PID (cascade)"] = gains_path("tuned-velocity").with_suffix(".log.csv")
+        logs["velocity PID (cascade)"] = gains_path(DEFAULT_VELOCITY_GAINS).with_suffix(".log.csv")
     return {label: path for label, path in logs.items() if path.exists()}
 
 
@@ -234,10 +235,10 @@ def _gains_rows(config: ReproduceConfig) -> list[dict]:
 
     files = {}
     if "pose-pid" in config.controllers:
-        files["pose PID (flown)"] = gains_path(config.pose_gains or "tuned-pose")
+        files["pose PID (flown)"] = gains_path(config.pose_gains or DEFAULT_POSE_GAINS)
         files["pose PID (paper)"] = gains_path("paper-pose")
     if "cascade" in config.controllers:
-        files["velocity PID (shipped tuned)"] = gains_path("tuned-velocity")
+        files["velocity PID (shipped tuned)"] = gains_path(DEFAULT_VELOCITY_GAINS)
         files["velocity PID (paper)"] = gains_path("paper-velocity")
     if not files:
         return []
