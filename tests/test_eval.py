@@ -125,3 +125,24 @@ def test_evaluate_bad_arguments(capsys):
         main(["evaluate", "--controller", "nope", "--task", "payload"])
     with pytest.raises(ValueError, match="unknown"):
         controllers.load("nope")
+
+
+def test_course_rows_give_each_legs_time():
+    """The payload course's rows split the completion time leg by leg (spawn to P, P to D, D to
+    P): a finished course's legs add up to its completion time, a failed one has no time for the
+    legs it did not finish; the summary gives each leg's mean over the successes."""
+    from quadrl.eval.protocol import COURSE_LEGS
+
+    result = evaluate(controllers.load("fully-learned"), EvaluationConfig(task="payload", successes=12, max_tests=40, seed=4,
+                                                                           disturbances={"motor_fault": 0.5}), progress=False)
+    assert COURSE_LEGS == ("to_pickup", "to_drop", "to_return")
+    legs = np.array([[r[f"{leg}_s"] for leg in COURSE_LEGS] for r in result.rows])
+    ok = np.array([r["success"] for r in result.rows])
+    reached = np.array([r["waypoints_reached"] for r in result.rows])
+    np.testing.assert_allclose(legs[ok].sum(axis=1), [r["completion_time"] for r in result.rows if r["success"]], atol=1e-9)
+    assert np.all(legs[ok] > 0.0) and (~ok).any()  # motor_fault 0.5 fails some courses
+    for row_legs, n in zip(legs[~ok], reached[~ok]):
+        assert np.all(np.isfinite(row_legs[:n])) and np.all(np.isnan(row_legs[n:]))
+    assert result.summary["legs_mean_s"] == pytest.approx(dict(zip(COURSE_LEGS, legs[ok].mean(axis=0))))
+    assert "legs_mean_s" not in evaluate(controllers.load("fully-learned"), EvaluationConfig(
+        task="waypoint", successes=2, max_tests=2), progress=False).summary

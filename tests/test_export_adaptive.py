@@ -103,12 +103,18 @@ def test_interface_layout_and_provenance(files, reference, history):
     assert "window_push(s, seen, action);" in c and "position_integral_input(s, obs, seen);" in c
     policy = CPolicy(files["lib"])
     assert (policy.history, policy.input_size, policy.dt_s, policy.has_integral) == (history, input_width(history), DT, True)
-    # The policy file's own integral constants (the shipped adaptive flies R = L = 0.6 m) are the export's.
+    # The policy file's own integral constants (the shipped adaptive flies R = L = 0.6 m and the
+    # speed condition S = 0.2 m/s) are the export's.
     settings = reference.integral_settings
-    for macro, value in (("RADIUS_M", settings.radius_m), ("LIMIT_M", settings.limit_m), ("GAIN", settings.gain_per_s)):
+    assert settings.speed_m_s is not None
+    for macro, value in (("RADIUS_M", settings.radius_m), ("LIMIT_M", settings.limit_m), ("GAIN", settings.gain_per_s),
+                         ("SPEED_M_S", settings.speed_m_s)):
         assert float(re.search(rf"#define QUADRL_POLICY_POSITION_INTEGRAL_{macro} (\S+)", h).group(1)) == value
+    assert "<= QUADRL_POLICY_POSITION_INTEGRAL_SPEED_M_S" in c and f"S = {settings.speed_m_s!r} m/s" in h
     integral = json.loads(meta["quadrl.position_integral"])
-    assert (integral["radius_m"], integral["limit_m"]) == (settings.radius_m, settings.limit_m)
+    assert (integral["radius_m"], integral["limit_m"], integral["speed_m_s"]) == (
+        settings.radius_m, settings.limit_m, settings.speed_m_s)
+    assert "|u| <= S" in integral["rule"]
 
 
 def test_compiles_strictly_and_files_are_byte_identical(files, tmp_path):
@@ -150,6 +156,13 @@ def test_one_step_at_a_time_as_the_python_inputs(files, reference, flights, hist
     o = shadow_window(reference, flights.obs, DT, _onnx_step(controller))
     for result in (c, o):
         assert result["same_observations"] and result["action"] <= TOLERANCE and result["window_action"] <= TOLERANCE
+    # The flights hold steps where the speed condition decides (inside R, faster than S) and steps
+    # where it lets the integral wind up, so the same bits above cover it both ways.
+    settings = reference.integral_settings
+    e, u = flights.obs[..., 0:3].astype(np.float64), flights.obs[..., 6:9].astype(np.float64)
+    near = np.linalg.norm(e, axis=-1) <= settings.radius_m
+    fast = np.linalg.norm(u, axis=-1) > settings.speed_m_s
+    assert (near & fast).sum() >= 50 and (near & ~fast).sum() >= 50, ((near & fast).sum(), (near & ~fast).sum())
     # The first step's window is the observation K times and actions 0, as in Python.
     policy.reset(4)
     obs = synthetic_observations(1000, seed=1)[:4]

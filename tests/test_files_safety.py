@@ -361,6 +361,41 @@ def test_reselect_keeps_the_shipped_policy_and_records_the_new_runs(finished_run
         _one_line(err, message)
 
 
+def test_reflown_changes_how_a_shipped_policy_flies_not_what_it_is(finished_run, tmp_path, monkeypatch):
+    """``ship NAME --reflown``: the given integral fields replace the file's own (the rest kept),
+    the symmetry is recorded, the tensors, training provenance and curves stay; without a shipped
+    policy or anything to change, one line."""
+    from quadrl.pipeline import ship as export
+    from quadrl.policy.integral import IntegralSettings
+
+    monkeypatch.setattr(export, "shipped_policy_path", lambda name: tmp_path / f"{name}.safetensors")
+    with pytest.raises(ValueError) as err:
+        export.reflown("fully-learned", "x", {"speed_m_s": 0.2})
+    _one_line(err, "no 'fully-learned' policy is shipped")
+    target = export.ship(finished_run, "fully-learned", command="quadrl train --controller fully-learned",
+                         integral=IntegralSettings(radius_m=0.6))
+    before = json.loads(target.with_suffix(".json").read_text())
+    curve = target.with_suffix(".metrics.csv").read_bytes()
+    export.reflown("fully-learned", "ship --reflown --integral-speed 0.2", {"speed_m_s": 0.2})
+    actor, meta = load_actor(target, "fully-learned")
+    trained, _ = load_actor(finished_run / POLICY, "fully-learned")
+    assert all(torch.equal(a, b) for a, b in zip(actor.state_dict().values(), trained.state_dict().values()))
+    assert meta["position_integral"] == IntegralSettings(radius_m=0.6, speed_m_s=0.2).to_dict()
+    assert LearnedController("fully-learned", target).integral_settings.speed_m_s == 0.2
+    after = json.loads(target.with_suffix(".json").read_text())
+    assert after["position_integral"] == meta["position_integral"] and after["command"] == "ship --reflown --integral-speed 0.2"
+    assert {k: v for k, v in after.items() if k not in ("position_integral", "command")} == \
+        {k: v for k, v in before.items() if k not in ("position_integral", "command")}
+    assert target.with_suffix(".metrics.csv").read_bytes() == curve
+    for bad, message in (({"speed_m_s": 0.0}, "position_integral.speed_m_s = 0.0 must be a number in (0, 10]"),
+                         ({}, "needs --integral-* or --symmetry")):
+        kept = target.read_bytes()
+        with pytest.raises(ValueError) as err:
+            export.reflown("fully-learned", "x", bad)
+        _one_line(err, message)
+        assert target.read_bytes() == kept
+
+
 def test_read_checked_refuses_another_kind(tmp_path):
     atomic_write_checked(tmp_path / "x", "tune-checkpoint", b"{}")
     with pytest.raises(ValueError) as err:

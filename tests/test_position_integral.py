@@ -8,10 +8,10 @@ import pytest
 
 from quadrl import controllers
 from quadrl.controllers.learned import LearnedController, blocked_deterministic
-from quadrl.envs.observation import E_POS, OBS_SIZE
+from quadrl.envs.observation import BODY_VEL, E_POS, OBS_SIZE
 from quadrl.eval.protocol import EvaluationConfig, evaluate
-from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
-                                                  POSITION_INTEGRAL_RADIUS_M, PositionIntegral)
+from quadrl.policy.integral import (DEFAULT_INTEGRAL, POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,
+                                   POSITION_INTEGRAL_RADIUS_M, IntegralSettings, PositionIntegral)
 
 
 def obs_with_error(*errors) -> np.ndarray:
@@ -38,6 +38,38 @@ def test_the_integral_is_the_clipped_sum_of_the_error_inside_the_radius():
     integral.reset([0])
     np.testing.assert_array_equal(integral.value[0], 0.0)
     assert integral.value[2, 2] == -POSITION_INTEGRAL_LIMIT_M
+
+
+def test_the_speed_condition_winds_up_only_at_rest():
+    """With S set, a vehicle inside R but faster than S (on its way in) winds nothing up; at S
+    exactly, and slower, it integrates as without the condition. Without S (the default, and every
+    policy file that records none) speed does not matter."""
+    dt, error = 0.025, (0.2, -0.1, 0.05)
+    obs = obs_with_error(error, error, error, error)
+    obs[:, BODY_VEL] = [(0.3, 0.0, 0.0), (0.0, 0.12, 0.16), (0.05, 0.0, 0.0), (1.0, 1.0, 1.0)]  # |u| 0.3, 0.2, 0.05, 1.7
+    gated = PositionIntegral(4, dt, IntegralSettings(speed_m_s=0.2))
+    plain = PositionIntegral(4, dt)
+    for _ in range(10):
+        gated.shift(obs)
+        plain.shift(obs)
+    step = 10 * np.array(error) * POSITION_INTEGRAL_GAIN * dt
+    np.testing.assert_array_equal(gated.value[[0, 3]], 0.0)
+    np.testing.assert_allclose(gated.value[[1, 2]], [step, step], rtol=1e-12)
+    np.testing.assert_allclose(plain.value, [step] * 4, rtol=1e-12)
+
+
+def test_the_speed_condition_is_optional_and_checked():
+    """None (the default) is no condition and is not written into a policy file's metadata, so
+    the files and exports of the policies without one stay as they were; a bad S is one line."""
+    assert DEFAULT_INTEGRAL.speed_m_s is None and "speed_m_s" not in DEFAULT_INTEGRAL.to_dict()
+    gated = IntegralSettings(radius_m=0.6, limit_m=0.6, speed_m_s=0.2)
+    assert gated.to_dict() == {"gain_per_s": POSITION_INTEGRAL_GAIN, "radius_m": 0.6, "limit_m": 0.6, "speed_m_s": 0.2}
+    assert IntegralSettings.from_metadata({"position_integral": gated.to_dict()}) == gated
+    assert IntegralSettings.from_metadata({"position_integral": {"speed_m_s": None}}) == DEFAULT_INTEGRAL
+    for bad in (0.0, -0.2, 11.0, float("nan"), "slow", True):
+        with pytest.raises(ValueError) as err:
+            IntegralSettings(speed_m_s=bad)
+        assert str(err.value) == f"position_integral.speed_m_s = {bad!r} must be a number in (0, 10] (or null: none)"
 
 
 @pytest.mark.parametrize("bad", [0.0, -0.1, float("nan"), "0.025"])

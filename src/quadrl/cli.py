@@ -38,6 +38,9 @@ def _summary_table(summary: dict) -> str:
     else:
         ci = summary["completion_time_ci95"]
         lines.append(f"completion (s)      {fmt(summary['completion_time_mean'])}" + ("" if ci != ci else f" +- {ci:.3f} (95% CI)"))
+        if "legs_mean_s" in summary:
+            lines.append("legs (s)            " + ", ".join(f"{leg} {fmt(t)}" for leg, t in summary["legs_mean_s"].items())
+                         + " (mean over the successes)")
     return "\n".join(lines)
 
 

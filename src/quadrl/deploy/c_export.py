@@ -30,7 +30,8 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   is a member of ``quadrl_policy_state``, ``double position_integral[3]`` (m, world axes), zeroed
   by ``quadrl_policy_reset``. ``quadrl_policy_act`` still takes the 12 values: at every call,
   before the network, ``I <- clip(I + e K dt, -L, L)`` where ``|e| <= R`` (``e = obs[0..2]``,
-  in double; else only the clip), with ``dt = QUADRL_POLICY_DT_S`` (1/40 s; ``-D`` overrides it,
+  in double; and where the policy sets a speed condition S, ``|obs[6..8]| <= S`` as well,
+  ``QUADRL_POLICY_POSITION_INTEGRAL_SPEED_M_S``; else only the clip), with ``dt = QUADRL_POLICY_DT_S`` (1/40 s; ``-D`` overrides it,
   as for the cascade's PID); the network reads the observation with ``e`` replaced by
   ``(float)(e + I)``; the cascade's velocity PID reads it unshifted. The double arithmetic is
   numpy's (one rounding per operation, nothing contracted), so the integral is the Python one bit
@@ -462,21 +463,30 @@ def _window_doc(policy: ExportedPolicy) -> str:
     ])
 
 
-def _integral_code() -> str:
+def _integral_code(speed_condition: bool = False) -> str:
     """The position integral [quadrl.policy.integral.PositionIntegral], in double
-    as numpy computes it: the step ``e * (K * dt)`` added where ``|e| <= R`` (0.0 elsewhere),
-    then clipped; the network's input is the observation with ``e`` replaced by ``(float)(e + I)``."""
+    as numpy computes it: the step ``e * (K * dt)`` added where ``|e| <= R`` (and, with
+    ``speed_condition``, the observed speed is within S; 0.0 elsewhere), then clipped; the
+    network's input is the observation with ``e`` replaced by ``(float)(e + I)``."""
+    at_rest = ([" * and only while |(u, v, w)| = |obs[6..8]| <= S (the vehicle at rest: no wind-up on the way in),"]
+               if speed_condition else [])
+    speed = (["    const double u[3] = {obs[6], obs[7], obs[8]};",
+              "    const int inside = sqrt((e[0] * e[0] + e[1] * e[1]) + e[2] * e[2]) <= QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M",
+              "        && sqrt((u[0] * u[0] + u[1] * u[1]) + u[2] * u[2]) <= QUADRL_POLICY_POSITION_INTEGRAL_SPEED_M_S;"]
+             if speed_condition else
+             ["    const int inside = sqrt((e[0] * e[0] + e[1] * e[1]) + e[2] * e[2]) <= QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M;"])
     return "\n".join([
         "/* Position integral (quadrl.policy.integral.PositionIntegral), in double as in Python:",
-        " * I <- clip(I + e K dt, -L, L), the step only where |e| <= R (e = obs[0..2]), from I = 0 at the",
-        " * reset; then in = obs with in[0..2] = (float)(e + I): what the network reads. */",
+        " * I <- clip(I + e K dt, -L, L), the step only where |e| <= R (e = obs[0..2]),",
+        *at_rest,
+        " * from I = 0 at the reset; then in = obs with in[0..2] = (float)(e + I): what the network reads. */",
         "static void position_integral_input(quadrl_policy_state *s, const float obs[12], float in[12])",
         "{",
         "    int k;",
         "#ifndef QUADRL_POLICY_NO_INTEGRAL",
         "    const double e[3] = {obs[0], obs[1], obs[2]};",
         "    const double gain_dt = QUADRL_POLICY_POSITION_INTEGRAL_GAIN * QUADRL_POLICY_DT_S;",
-        "    const int inside = sqrt((e[0] * e[0] + e[1] * e[1]) + e[2] * e[2]) <= QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M;",
+        *speed,
         "    for (k = 0; k < 3; ++k) {",
         "        double v = s->position_integral[k] + (inside ? e[k] * gain_dt : 0.0);",
         "        if (v > QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M) v = QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M;",
@@ -520,11 +530,15 @@ def _integral_doc(cascade: bool, dt_s: float = CONTROL_DT_S, settings: IntegralS
         "Position integral (quadrl.policy.integral.PositionIntegral; every learned",
         "controller flies with it by default): the state keeps I = s->position_integral[0..2] (double,",
         "m, world axes), 0 after quadrl_policy_reset. At every quadrl_policy_act, before the network:",
-        "    e = obs[0..2] (in double);  if |e| <= R:  I <- I + e * (K * dt);  then I <- clip(I, -L, L)",
+        *(["    e = obs[0..2] (in double);  if |e| <= R:  I <- I + e * (K * dt);  then I <- clip(I, -L, L)"]
+          if settings.speed_m_s is None else
+          ["    e = obs[0..2], u = obs[6..8] (in double);  if |e| <= R and |u| <= S:  I <- I + e * (K * dt);",
+           "    then I <- clip(I, -L, L)   (|u| summed as |e|: the vehicle at rest, no wind-up on the way in)"]),
         "and the network reads obs with obs[0..2] replaced by (float)(e + I)"
         + (" (the velocity PID reads obs unshifted)." if cascade else "."),
         f"K = {settings.gain_per_s!r} 1/s, R = {settings.radius_m!r} m, L = {settings.limit_m!r} m, "
-        f"dt = QUADRL_POLICY_DT_S ({dt_s!r} s by default:",
+        + (f"S = {settings.speed_m_s!r} m/s, " if settings.speed_m_s is not None else "")
+        + f"dt = QUADRL_POLICY_DT_S ({dt_s!r} s by default:",
         "call quadrl_policy_act at that rate, or compile with -DQUADRL_POLICY_DT_S=<your period>).",
         "The integral holds the vehicle's offset, not the target's: keep it across target changes",
         "(waypoints) and reset only at the start of a flight. In double, one rounding per operation,",
@@ -624,7 +638,9 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         *(["/* The position integral's constants (quadrl.policy.integral); see above. */",
            f"#define QUADRL_POLICY_POSITION_INTEGRAL_GAIN {c_double(policy.integral_settings.gain_per_s)} /* K (1/s) */",
            f"#define QUADRL_POLICY_POSITION_INTEGRAL_RADIUS_M {c_double(policy.integral_settings.radius_m)} /* R (m) */",
-           f"#define QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M {c_double(policy.integral_settings.limit_m)} /* L (m) */"]
+           f"#define QUADRL_POLICY_POSITION_INTEGRAL_LIMIT_M {c_double(policy.integral_settings.limit_m)} /* L (m) */",
+           *([f"#define QUADRL_POLICY_POSITION_INTEGRAL_SPEED_M_S {c_double(policy.integral_settings.speed_m_s)} /* S (m/s) */"]
+             if policy.integral_settings.speed_m_s is not None else [])]
           if integral else []),
         "",
         "typedef struct {",
@@ -701,7 +717,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         "    return (int)sizeof(quadrl_policy_state);",
         "}",
         "",
-        *([_integral_code()] if integral else []),
+        *([_integral_code(policy.integral_settings.speed_m_s is not None)] if integral else []),
         *([_DT_CODE] if stepped else []),
         _pid_code(policy) if cascade else _motor_code(policy),
     ])

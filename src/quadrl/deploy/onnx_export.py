@@ -100,8 +100,8 @@ def _integral_nodes(helper, numpy_helper, dt_s: float, settings: IntegralSetting
     """Nodes and initializers that step the position integral (``STATE_INPUT`` -> ``STATE_OUTPUT``)
     and build the network's input, ``obs`` with ``e`` replaced by ``float32(e + I')``; returns
     (nodes, initializers, input name). The double arithmetic is numpy's (PositionIntegral.shift):
-    ``|e| = sqrt((x*x + y*y) + z*z)``, the step ``e * (K * dt)`` added where ``|e| <= R`` (0.0
-    elsewhere), then clipped."""
+    ``|e| = sqrt((x*x + y*y) + z*z)``, the step ``e * (K * dt)`` added where ``|e| <= R`` (and
+    the observed speed is within S, where the policy sets one; 0.0 elsewhere), then clipped."""
     from onnx import TensorProto
 
     def const(name, value, dtype=np.float64):
@@ -118,16 +118,9 @@ def _integral_nodes(helper, numpy_helper, dt_s: float, settings: IntegralSetting
     ]
     n = helper.make_node
     nodes = [
-        n("Slice", [INPUT, "integral.e_starts", "integral.e_ends", "integral.axes"], ["integral.e32"], name="integral.e_slice"),
-        n("Cast", ["integral.e32"], ["integral.e"], name="integral.e_double", to=TensorProto.DOUBLE),
-        n("Split", ["integral.e", "integral.split"], ["integral.ex", "integral.ey", "integral.ez"], name="integral.e_split", axis=1),
-        n("Mul", ["integral.ex", "integral.ex"], ["integral.xx"], name="integral.xx"),
-        n("Mul", ["integral.ey", "integral.ey"], ["integral.yy"], name="integral.yy"),
-        n("Mul", ["integral.ez", "integral.ez"], ["integral.zz"], name="integral.zz"),
-        n("Add", ["integral.xx", "integral.yy"], ["integral.xy"], name="integral.xy"),
-        n("Add", ["integral.xy", "integral.zz"], ["integral.norm2"], name="integral.norm2"),
-        n("Sqrt", ["integral.norm2"], ["integral.norm"], name="integral.norm"),
-        n("LessOrEqual", ["integral.norm", "integral.radius_m"], ["integral.inside"], name="integral.inside"),
+        *_norm_nodes(n, "e", "", "norm"),
+        *([n("LessOrEqual", ["integral.norm", "integral.radius_m"], ["integral.inside"], name="integral.inside")]
+          if settings.speed_m_s is None else _speed_condition_nodes(n, initializers, const, settings.speed_m_s)),
         n("Mul", ["integral.e", "integral.gain_dt"], ["integral.step_full"], name="integral.step_full"),
         n("Where", ["integral.inside", "integral.step_full", "integral.zero"], ["integral.step"], name="integral.step"),
         n("Add", [STATE_INPUT, "integral.step"], ["integral.sum"], name="integral.sum"),
@@ -138,6 +131,39 @@ def _integral_nodes(helper, numpy_helper, dt_s: float, settings: IntegralSetting
         n("Concat", ["integral.shifted32", "integral.rest"], ["network.input"], name="network.input", axis=1),
     ]
     return nodes, initializers, "network.input"
+
+
+def _norm_nodes(n, vector: str, prefix: str, norm: str) -> list:
+    """Nodes that slice ``obs[V_starts:V_ends]`` (``vector`` V: ``e``, ``u``), cast it to double as
+    ``integral.V`` and compute its length ``integral.NORM = sqrt((x*x + y*y) + z*z)`` (that order,
+    as :class:`~quadrl.policy.integral.PositionIntegral` sums it; ``prefix`` keeps the products'
+    names apart)."""
+    from onnx import TensorProto
+
+    v, p = f"integral.{vector}", f"integral.{prefix}"
+    return [
+        n("Slice", [INPUT, f"{v}_starts", f"{v}_ends", "integral.axes"], [f"{v}32"], name=f"{v}_slice"),
+        n("Cast", [f"{v}32"], [v], name=f"{v}_double", to=TensorProto.DOUBLE),
+        n("Split", [v, "integral.split"], [f"{v}x", f"{v}y", f"{v}z"], name=f"{v}_split", axis=1),
+        *(n("Mul", [f"{v}{c}", f"{v}{c}"], [f"{p}{c}{c}"], name=f"{p}{c}{c}") for c in "xyz"),
+        n("Add", [f"{p}xx", f"{p}yy"], [f"{p}xy"], name=f"{p}xy"),
+        n("Add", [f"{p}xy", f"{p}zz"], [f"integral.{norm}2"], name=f"integral.{norm}2"),
+        n("Sqrt", [f"integral.{norm}2"], [f"integral.{norm}"], name=f"integral.{norm}"),
+    ]
+
+
+def _speed_condition_nodes(n, initializers: list, const, speed_m_s: float) -> list:
+    """``integral.inside`` where the integral also has a speed condition: ``|e| <= R`` and
+    ``|(u, v, w)| <= S``, the speed summed as ``|e|`` is, ``(u*u + v*v) + w*w`` in double
+    (appends its constants to ``initializers``)."""
+    initializers += [const("integral.u_starts", [6], np.int64), const("integral.u_ends", [9], np.int64),
+                     const("integral.speed_m_s", speed_m_s)]
+    return [
+        n("LessOrEqual", ["integral.norm", "integral.radius_m"], ["integral.near"], name="integral.near"),
+        *_norm_nodes(n, "u", "u", "speed"),
+        n("LessOrEqual", ["integral.speed", "integral.speed_m_s"], ["integral.slow"], name="integral.slow"),
+        n("And", ["integral.near", "integral.slow"], ["integral.inside"], name="integral.inside"),
+    ]
 
 
 def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str) -> tuple[list, list, str]:

@@ -66,19 +66,24 @@ def integral_rule(dt_s: float = CONTROL_DT_S, settings: IntegralSettings = DEFAU
     """The position integral as the exports compute it, in words, with its constants (those of
     :mod:`quadrl.policy.integral` unless the policy records others; as
     :class:`~quadrl.policy.integral.PositionIntegral`)."""
-    return (f"I = (0, 0, 0) (m, world axes) at the start of every flight; at every control step, before the "
-            f"network reads the observation: e = obs[0:3] (the position error as given, after its 1 m clip), "
-            f"in float64; if |e| <= R: I <- I + e * (K * dt); then each entry I <- clip(I, -L, L); the network "
+    speed = settings.speed_m_s is not None
+    return ("I = (0, 0, 0) (m, world axes) at the start of every flight; at every control step, before the "
+            "network reads the observation: e = obs[0:3] (the position error as given, after its 1 m clip), "
+            + ("u = obs[6:9] (the body velocity), " if speed else "")
+            + f"in float64; if |e| <= R{' and |u| <= S' if speed else ''}: I <- I + e * (K * dt); then each entry "
+            "I <- clip(I, -L, L); the network "
             f"reads obs with obs[0:3] replaced by float32(e + I) (the cascade's velocity PID reads the unshifted "
             f"obs). K = {settings.gain_per_s!r} 1/s, R = {settings.radius_m!r} m, "
-            f"L = {settings.limit_m!r} m, dt = the control period ({dt_s!r} s), |e| = sqrt((e_x^2 + e_y^2) "
-            f"+ e_z^2) (quadrl.policy.integral.PositionIntegral)")
+            f"L = {settings.limit_m!r} m, " + (f"S = {settings.speed_m_s!r} m/s, " if speed else "")
+            + f"dt = the control period ({dt_s!r} s), |e| = sqrt((e_x^2 + e_y^2) "
+            f"+ e_z^2){' and |u| alike' if speed else ''} (quadrl.policy.integral.PositionIntegral)")
 
 
 def integral_constants(dt_s: float = CONTROL_DT_S, settings: IntegralSettings = DEFAULT_INTEGRAL) -> dict:
     """The position integral's constants and rule, as the exports' metadata records them."""
+    speed = {} if settings.speed_m_s is None else {"speed_m_s": settings.speed_m_s}
     return {"enabled": True, "gain_per_s": settings.gain_per_s, "radius_m": settings.radius_m,
-            "limit_m": settings.limit_m, "dt_s": dt_s, "precision": "float64",
+            "limit_m": settings.limit_m, **speed, "dt_s": dt_s, "precision": "float64",
             "rule": integral_rule(dt_s, settings)}
 
 

@@ -22,10 +22,14 @@ from quadrl.envs.flight import FlightStep, fly_once
 from quadrl.envs.gym_envs import make_vector_env as _make_task_env
 from quadrl.envs.observation import E_POS
 from quadrl.envs.tasks import TASKS as TASK_REGISTRY
+from quadrl.envs.tasks import Phase
 from quadrl.eval.metrics import PRECISE_ERROR_M, final_error, final_errors, mean_ci95, mean_std, settling_time
 from quadrl.sim import state as st
 
 TASKS = tuple(TASK_REGISTRY)
+COURSE_LEGS = tuple(phase.label for phase in Phase if phase is not Phase.DONE)
+"""The payload course's legs, in order (``to_pickup``: spawn to P, ``to_drop``: P to D with the
+payload, ``to_return``: D to P): each test's row gives ``LEG_s``, the leg's duration."""
 
 
 @dataclass(frozen=True)
@@ -134,6 +138,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8),
         "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
         "end_error": np.full(n, np.nan),
+        "reached_step": np.full((n, len(COURSE_LEGS)), -1, np.int64),  # step at which waypoint k was reached
     }
     previous_target = np.full((n, 3), np.nan)
 
@@ -157,6 +162,10 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
             positions.append(state[:, st.POS].copy())
             eulers.append(st.quaternion_to_euler(state[:, st.QUAT]))
         done, info = flight.ended, flight.info
+        if course and "waypoints_reached" in info:  # where the course's time goes, leg by leg
+            reached = outcome["reached_step"]
+            for k in range(len(COURSE_LEGS)):
+                reached[(info["waypoints_reached"] > k) & (reached[:, k] < 0), k] = flight.step
         if on_step is not None:
             on_step(core, done)
         if not done.any():
@@ -184,6 +193,10 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
             "completion_time": float(outcome["completion_time"][i]) if course else math.nan,
             "final_error": math.nan, "precise_success": False,
         }
+        if course:  # each leg's duration (s), from spawn or the previous waypoint; NaN if not reached
+            at = np.r_[0, outcome["reached_step"][i]].astype(float)
+            at[at < 0] = math.nan
+            row.update({f"{leg}_s": float(b - a) * dt for leg, a, b in zip(COURSE_LEGS, at[:-1], at[1:])})
         if settles:
             # Mean true distance to the target over the last second (waypoint); precise: within
             # 0.1 m and settled before the flight's end.
@@ -273,6 +286,8 @@ def summarize(controller: str, config: EvaluationConfig, rows: list[dict]) -> di
         "completion_time_ci95": completion_ci,
         "config": config_record(config),
     }
+    if config.task == "payload" and ok and f"{COURSE_LEGS[0]}_s" in ok[0]:  # the mean of each leg over the successes
+        out["legs_mean_s"] = {leg: mean_std([r[f"{leg}_s"] for r in ok])[0] for leg in COURSE_LEGS}
     hz = config.rate_hz
     if isinstance(config.disturbances, dict) or config.control_hz is not None or hz != TASK_REGISTRY[config.task].mode("experiment").control_hz:
         out["effects"] = describe(parse_disturbances(config.disturbance_spec, 1))

@@ -6,13 +6,17 @@ selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training c
 ``NAME.runs.csv`` those of every run it was selected from.
 
     .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
-        [--integral-radius R] [--integral-limit L] [--integral-gain K] [--symmetry half-turn]
+        [--integral-radius R] [--integral-limit L] [--integral-gain K] [--integral-speed S]
+        [--symmetry half-turn]
     .venv/bin/python -m quadrl.pipeline.ship NAME --reselect --selection SELECTION_JSON --command "..."
+    .venv/bin/python -m quadrl.pipeline.ship NAME --reflown [--integral-* ...] [--symmetry half-turn] --command "..."
 
 ``--integral-*`` ship the policy with its own position-integral constants
 (:class:`quadrl.policy.integral.IntegralSettings`, recorded in the policy file's metadata, so
 every loader and export flies them); ``--symmetry half-turn`` ships it averaged with its mirror
 image (:mod:`quadrl.policy.symmetry`, recorded the same way). The tensors stay the run's.
+``--reflown`` changes only those flight settings of a policy already shipped (the given
+``--integral-*`` replace its own, the rest kept), without its run folder.
 
 The curves come from the selection's ``runs`` folders where it lists them
 (``python -m quadrl.pipeline.selection``), else from its policies' folders.
@@ -86,6 +90,33 @@ def save_with(policy: Path, name: str, flown: dict, target: Path) -> None:
     save_policy(target, actor, {**kept, **flown})
 
 
+def reflown(name: str, command: str, integral: dict | None = None, symmetry: str | None = None) -> Path:
+    """Fly a shipped policy otherwise: its file gets ``integral`` (fields of
+    :class:`~quadrl.policy.integral.IntegralSettings` that replace those it flies with now, the
+    rest kept) and ``symmetry`` in its metadata, and its provenance the same fields and
+    ``command``. The tensors, the training provenance and the curves stay; no run folder is
+    needed (the one it was trained in may be long gone)."""
+    target = shipped_policy_path(name)
+    if not target.exists():
+        raise ValueError(f"no {name!r} policy is shipped to fly otherwise: ship a run with `python -m quadrl.pipeline.ship RUN_DIR {name} ...`")
+    if not integral and symmetry is None:
+        raise ValueError("--reflown needs --integral-* or --symmetry: what to fly otherwise")
+    _, metadata = load_policy(target, name)
+    flown = {}
+    if integral:
+        now = IntegralSettings.from_metadata(metadata, where=f"policy file {target}").to_dict()
+        flown["position_integral"] = IntegralSettings(**{**now, **integral}).to_dict()
+    if symmetry is not None:
+        symmetry_from_metadata({"symmetry": symmetry}, name, where="--symmetry")
+        flown["symmetry"] = symmetry
+    provenance = target.with_suffix(".json")
+    meta = json.loads(provenance.read_text())
+    save_with(target, name, flown, target)
+    meta.update({**flown, "command": command})
+    write_json(provenance, meta)
+    return target
+
+
 def reselect(name: str, selection: dict, command: str) -> Path:
     """Record a new selection for a shipped policy that it chose again (runs added later, under
     other seeds): the policy file and its training provenance stay as they are; the selection,
@@ -135,21 +166,30 @@ def main() -> None:
                         "that made the runs and selected among them)")
     parser.add_argument("--reselect", action="store_true", help="the selection chose the shipped policy again: keep it "
                         "and record the new selection and every run's curve")
+    parser.add_argument("--reflown", action="store_true", help="fly the shipped policy with other --integral-* or "
+                        "--symmetry (no RUN_DIR; the tensors and the training provenance stay)")
     parser.add_argument("--selection", default=None, help="selection.json of a multi-run training (RUN_DIR: the selected run)")
-    for field, what in (("radius", "R (m)"), ("limit", "L (m)"), ("gain", "K (1/s)")):
+    for field, what in (("radius", "R (m)"), ("limit", "L (m)"), ("gain", "K (1/s)"),
+                        ("speed", "speed condition S (m/s: it accumulates only while the observed speed is within S)")):
         parser.add_argument(f"--integral-{field}", type=float, default=None,
                             help=f"fly the policy with the position integral's {what} instead of quadrl.policy.integral's")
     parser.add_argument("--symmetry", choices=SYMMETRIES, default=None,
                         help="fly the policy averaged with its mirror image under this symmetry (quadrl.policy.symmetry)")
     args = parser.parse_args()
-    if args.reselect == (args.run_dir is not None) or (args.reselect and not args.selection):
-        parser.error("give RUN_DIR to ship a run, or --reselect with --selection (and no RUN_DIR)")
+    if args.reselect and args.reflown:
+        parser.error("--reselect and --reflown are two things: one at a time")
+    if ((args.reselect or args.reflown) == (args.run_dir is not None)) or (args.reselect and not args.selection):
+        parser.error("give RUN_DIR to ship a run, or --reselect with --selection, or --reflown (and no RUN_DIR)")
     try:
         selection = json.loads(Path(args.selection).read_text()) if args.selection else None
         given = {f"{k}_{unit}": v for k, unit, v in (("radius", "m", args.integral_radius), ("limit", "m", args.integral_limit),
-                                                    ("gain", "per_s", args.integral_gain)) if v is not None}
+                                                    ("gain", "per_s", args.integral_gain),
+                                                    ("speed", "m_s", args.integral_speed)) if v is not None}
         if (given or args.symmetry) and args.reselect:
             parser.error("--integral-* and --symmetry ship a run (RUN_DIR), not with --reselect")
+        if args.reflown:
+            print(reflown(args.name, args.command, given, args.symmetry))
+            return
         integral = IntegralSettings(**given) if given else None
         if args.reselect:
             print(reselect(args.name, selection, args.command))

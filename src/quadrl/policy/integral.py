@@ -10,6 +10,7 @@ the vertical offset correlates at -0.97 with the vehicle's hover speed, the hori
 PID has: an integrator. This one sits outside the network, on what it reads:
 
     I <- clip(I + K e dt, -L, L)   at each step where |e| <= R     (e = obs[E_POS], I = 0 at reset)
+                                   (and, where S is set, |(u, v, w)| <= S)
     the policy reads obs with e replaced by e + I
 
 The policy settles where the *shifted* error is its own resting point e*, so the integral grows
@@ -22,12 +23,20 @@ vehicle's offset, which does not depend on the target.
 What it buys, and K, R, L, were measured, not assumed: README "Learned controllers".
 
 A policy may fly with other constants: its file's metadata can hold ``position_integral``
-(:class:`IntegralSettings`: ``gain_per_s``, ``radius_m``, ``limit_m``), which
+(:class:`IntegralSettings`: ``gain_per_s``, ``radius_m``, ``limit_m``, ``speed_m_s``), which
 :class:`~quadrl.controllers.learned.LearnedController` and the exports then use. The shipped
 adaptive controller does (README "Adaptive controller": its network's resting offset on the
 paper's vehicles lies beyond R = 0.3 m, so the integral never engaged there; averaged with its
 mirror image, :mod:`quadrl.policy.symmetry`, it flies with R = L = 0.6 m too, for the agile
 vehicles' vertical offset).
+
+The speed condition S (``speed_m_s``; none by default) is anti-windup for a wide radius: an offset
+is what the vehicle shows at rest, so the integral accumulates only while the observed speed
+``|(u, v, w)|`` (body frame; its norm is the world one's) is within S as well. On the way into a
+waypoint the error points along the approach and would wind the integral up there, which the
+vehicle then flies off; with S it winds up only once the vehicle has stopped. The shipped adaptive
+controller flies with S = 0.2 m/s (README "Adaptive controller": the paper's course in 8.2 s
+instead of 9.2).
 """
 
 from __future__ import annotations
@@ -37,7 +46,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from quadrl.envs.observation import E_POS
+from quadrl.envs.observation import BODY_VEL, E_POS
 
 POSITION_INTEGRAL_GAIN = 0.5
 """K (1/s) [chosen: at seed 2027, the waypoint experiment's horizontal and vertical errors are
@@ -50,30 +59,41 @@ POSITION_INTEGRAL_LIMIT_M = 0.3
 """L: each entry of the integral is clipped to [-L, L] (m) [chosen: twice the largest static offset measured]."""
 
 
-SETTING_RANGES = {"gain_per_s": (0.0, 10.0), "radius_m": (0.0, 2.0), "limit_m": (0.0, 2.0)}
-"""Allowed values of :class:`IntegralSettings` (each > lo and <= hi) [chosen: a gain above 10 1/s
-is faster than the learned loop it trims; the error is clipped to 1 m, so from 1 m on the radius
-means "always"]."""
+SETTING_RANGES = {"gain_per_s": (0.0, 10.0), "radius_m": (0.0, 2.0), "limit_m": (0.0, 2.0), "speed_m_s": (0.0, 10.0)}
+"""Allowed values of :class:`IntegralSettings` (each > lo and <= hi; ``speed_m_s`` may also be
+None, no speed condition) [chosen: a gain above 10 1/s is faster than the learned loop it trims;
+the error is clipped to 1 m, so from 1 m on the radius means "always"; 10 m/s is faster than any
+vehicle here flies]."""
+OPTIONAL_SETTINGS = ("speed_m_s",)
+"""Settings that may be None (off), and that a policy file records only where they are set."""
 
 
 @dataclass(frozen=True)
 class IntegralSettings:
-    """The position integral's constants K, R, L (the module's by default)."""
+    """The position integral's constants K, R, L and the optional speed condition S (the module's
+    by default: no speed condition)."""
 
     gain_per_s: float = POSITION_INTEGRAL_GAIN
     radius_m: float = POSITION_INTEGRAL_RADIUS_M
     limit_m: float = POSITION_INTEGRAL_LIMIT_M
+    speed_m_s: float | None = None
+    """S: where set, the integral accumulates only while the observed speed is within it (m/s)."""
 
     def __post_init__(self):
         for name, (lo, hi) in SETTING_RANGES.items():
             value = getattr(self, name)
+            if value is None and name in OPTIONAL_SETTINGS:
+                continue
             if (isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating))
                     or not math.isfinite(value) or not lo < value <= hi):
-                raise ValueError(f"position_integral.{name} = {value!r} must be a number in ({lo:g}, {hi:g}]")
+                off = " (or null: none)" if name in OPTIONAL_SETTINGS else ""
+                raise ValueError(f"position_integral.{name} = {value!r} must be a number in ({lo:g}, {hi:g}]{off}")
             object.__setattr__(self, name, float(value))
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """The settings as a policy file records them (an optional one only where it is set, so
+        the files and exports of policies without it stay as they were)."""
+        return {k: v for k, v in asdict(self).items() if not (k in OPTIONAL_SETTINGS and v is None)}
 
     @classmethod
     def from_metadata(cls, metadata: dict, where: str = "policy metadata") -> "IntegralSettings":
@@ -125,6 +145,9 @@ class PositionIntegral:
         # three decide "within R" alike to the last bit (numpy's SIMD sums may pair otherwise).
         k = self.settings
         near = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]) <= k.radius_m
+        if k.speed_m_s is not None:  # and at rest: nothing winds up on the way in (same order of sums)
+            v = obs[:, BODY_VEL]
+            near &= np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]) <= k.speed_m_s
         self.value += np.where(near[:, None], e * (k.gain_per_s * self.dt), 0.0)
         np.clip(self.value, -k.limit_m, k.limit_m, out=self.value)
         shifted = obs.astype(np.float32)

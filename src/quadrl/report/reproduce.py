@@ -153,16 +153,28 @@ def _provenance(config: ReproduceConfig) -> list[tuple[str, str]]:
             meta = json.loads(meta_file.read_text())
             lines.append((LABELS[name], f"`{policy.name}`: preset {meta.get('preset')}, best of {meta.get('runs', 1)} run(s), "
                                         f"{meta.get('episodes')} episodes, {meta.get('wall_time_s', 0) / 60:.0f} min of training; "
-                                        + INTEGRAL_TEXT))
+                                        + flight_text(policy, name)))
         else:
-            lines.append((LABELS[name], f"`{policy}`; " + INTEGRAL_TEXT))
+            lines.append((LABELS[name], f"`{policy}`; " + flight_text(policy, name)))
     return lines
 
 
-INTEGRAL_TEXT = ("flown with the position integral (the policy reads the target shifted by the integral of its position "
-                 "error, K = 0.5 /s within 0.3 m; README deviation 20), which removes the static policy's steady-state "
-                 "offset; `quadrl evaluate --no-integral` flies the network alone, as the paper does")
-"""How the learned controllers fly in every experiment of the report [chosen, issue 12]."""
+def flight_text(policy: Path, name: str) -> str:
+    """How a learned controller flies in every experiment of the report [chosen, issue 12]: with
+    the position integral, its constants those its policy file records (else the module's), and
+    the mirror average where the file asks for it."""
+    from quadrl.policy.file import load_policy
+    from quadrl.policy.integral import IntegralSettings
+
+    _, meta = load_policy(policy, name)
+    k = IntegralSettings.from_metadata(meta, where=f"policy file {policy}")
+    at_rest = "" if k.speed_m_s is None else f" and slower than {k.speed_m_s:g} m/s"
+    mirror = (f"; its network averaged with its mirror image ({meta['symmetry']} symmetry, quadrl.policy.symmetry)"
+              if meta.get("symmetry") else "")
+    return (f"flown with the position integral (the policy reads the target shifted by the integral of its position "
+            f"error, K = {k.gain_per_s:g} /s within {k.radius_m:g} m{at_rest}, clipped at {k.limit_m:g} m; README "
+            f"deviation 20), which removes the static policy's steady-state offset{mirror}; `quadrl evaluate "
+            f"--no-integral` flies the network alone, as the paper does")
 
 
 def _fixed_text(results: Results) -> str:
