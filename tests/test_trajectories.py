@@ -7,7 +7,7 @@ import numpy as np
 from quadrl import controllers
 from quadrl.cli import main
 from quadrl.eval.protocol import EvaluationConfig, evaluate
-from quadrl.eval.trajectories import TRAJECTORY_KEYS, read_trajectories, write_trajectories
+from quadrl.eval.trajectories import ACTION_KEY, TRAJECTORY_KEYS, read_trajectories, write_trajectories
 
 
 def test_the_cli_writes_the_format_the_report_reads(tmp_path):
@@ -21,6 +21,8 @@ def test_the_cli_writes_the_format_the_report_reads(tmp_path):
     assert [t["success"] for t in flights] == [r["success"] == "True" for r in rows]
     for t in flights:
         assert t["dt"] == 0.025 and all(t[k].ndim == 2 and t[k].shape[1] == 3 for k in TRAJECTORY_KEYS)
+        # the hover controller's commands: every motor at 5323 RPM, action 0, one row per step flown
+        assert t[ACTION_KEY].shape == (len(t["position"]) - 1, 4) and np.all(t[ACTION_KEY] == 0.0)
 
 
 def test_write_then_read_gives_the_recorded_flights(tmp_path):
@@ -30,5 +32,29 @@ def test_write_then_read_gives_the_recorded_flights(tmp_path):
     assert len(back) == len(result.trajectories)
     for a, b in zip(result.trajectories, back):
         assert (a["test"], a["success"], a["dt"]) == (b["test"], b["success"], b["dt"])
-        for key in TRAJECTORY_KEYS:
+        for key in (*TRAJECTORY_KEYS, ACTION_KEY):
             np.testing.assert_array_equal(b[key], np.asarray(a[key]).astype(np.float32).astype(np.float64))
+
+
+def test_the_actions_are_the_controllers_commands_and_old_files_read_without_them(tmp_path):
+    """The recorded actions are what the controller returned, step by step and vehicle by vehicle
+    (a controller that keeps its own log gives the same rows); a file of before the actions were
+    recorded reads without them."""
+    controller = controllers.load("fully-learned")
+    returned = []
+    act = controller.act
+    controller.act = lambda obs, targets: returned.append(act(obs, targets).copy()) or returned[-1]
+    config = EvaluationConfig(task="payload", successes=2, max_tests=2, seed=3, record_trajectories=True)
+    result = evaluate(controller, config, progress=False)
+    log = np.stack(returned)  # (steps, 2 vehicles, 4)
+    for i, flight in enumerate(result.trajectories):
+        commands = flight[ACTION_KEY]
+        assert commands.shape == (len(flight["position"]) - 1, 4) and np.all(np.abs(commands) <= 1.0)
+        np.testing.assert_array_equal(commands, log[: len(commands), i].astype(np.float32))
+        assert np.ptp(commands, axis=0).min() > 0.05  # a feedback controller's commands vary
+    path = write_trajectories(tmp_path / "t.npz", result.trajectories)
+    with np.load(path) as data:
+        old = {k: data[k] for k in data.files if not k.startswith(f"{ACTION_KEY}_")}
+    np.savez(tmp_path / "old.npz", **old)
+    back = read_trajectories(tmp_path / "old.npz")
+    assert len(back) == 2 and all(ACTION_KEY not in t for t in back)

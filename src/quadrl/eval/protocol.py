@@ -133,7 +133,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
     settles = "settling_time" in spec.metrics
     course = "completion_time" in spec.metrics
     keep_metrics = settles or config.record_trajectories
-    positions, eulers, speeds, errors, true_errors = [], [], [], [], []
+    positions, eulers, speeds, errors, true_errors, actions = [], [], [], [], [], []
     outcome = {
         "success": np.zeros(n, bool), "failure": np.zeros(n, np.int8),
         "waypoints_reached": np.zeros(n, np.int64), "completion_time": np.full(n, np.nan),
@@ -147,7 +147,10 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
         target = info["target"]
         changed = np.any(target != previous_target, axis=1)
         previous_target = target
-        return controller.act(obs, Targets(target, core.target_yaw.copy(), changed))
+        action = controller.act(obs, Targets(target, core.target_yaw.copy(), changed))
+        if config.record_trajectories:
+            actions.append(np.asarray(action, dtype=np.float32).copy())
+        return action
 
     def record(flight: FlightStep) -> None:
         state = core.sim.state
@@ -179,7 +182,8 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
 
     controller.reset(n, core.dt)
     outcome["steps"] = fly_once(env, act, seed=seeds, options=options, on_step=record)
-    positions, eulers, speeds, errors, true_errors = (np.stack(a) if a else None for a in (positions, eulers, speeds, errors, true_errors))
+    positions, eulers, speeds, errors, true_errors, actions = (
+        np.stack(a) if a else None for a in (positions, eulers, speeds, errors, true_errors, actions))
     rows, trajectories = [], []
     dt = core.dt
     for i in range(n):
@@ -214,6 +218,7 @@ def fly_batch(controller: Controller, config: EvaluationConfig, first_test: int,
             trajectories.append({
                 "test": numbers[i], "success": success, "dt": dt,
                 "position": positions[: steps + 1, i], "euler": eulers[: steps + 1, i], "error": errors[: steps + 1, i],
+                "action": actions[:steps, i],
             })
     return rows, trajectories
 
