@@ -601,3 +601,28 @@ def test_metrics_of_a_run_resumed_by_a_newer_quadrl_keep_every_column(tmp_path):
     rows = list(csv.DictReader(path.open()))
     assert list(rows[0]) == ["episode", "test_return", "test_discounted_return"]
     assert rows[0]["test_discounted_return"] == "" and rows[1]["test_discounted_return"] == "-1.5"
+
+
+def test_ship_command_line_errors_are_one_line(tmp_path, monkeypatch, capsys):
+    """``python -m quadrl.pipeline.ship``: --reflown and --reselect together, --reflown with a
+    RUN_DIR or with nothing to change, and a bad --integral-speed are refused in one line each,
+    and the shipped file is left as it was."""
+    from quadrl.pipeline import ship as export
+
+    shipped = tmp_path / "adaptive.safetensors"
+    shutil.copyfile(shipped_policy_path("adaptive"), shipped)
+    shutil.copyfile(shipped_policy_path("adaptive").with_suffix(".json"), shipped.with_suffix(".json"))
+    monkeypatch.setattr(export, "shipped_policy_path", lambda name: tmp_path / f"{name}.safetensors")
+    before = shipped.read_bytes()
+    for argv, says in ((["adaptive", "--reflown", "--reselect", "--command", "x"], "one at a time"),
+                       (["RUN", "adaptive", "--reflown", "--command", "x"], "or --reflown (and no RUN_DIR)"),
+                       (["adaptive", "--reflown", "--command", "x"], "--reflown needs --integral-* or --symmetry"),
+                       (["adaptive", "--reflown", "--integral-speed", "-1", "--command", "x"],
+                        "position_integral.speed_m_s = -1.0 must be a number in (0, 10]")):
+        monkeypatch.setattr(sys, "argv", ["ship", *argv])
+        with pytest.raises(SystemExit) as code:
+            export.main()
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code.value.code == 2 and says in err[-1], (argv, err)
+        assert sum(not line.startswith("usage") and not line.startswith(" ") for line in err) == 1
+    assert shipped.read_bytes() == before
