@@ -117,10 +117,15 @@ def _integral_nodes(helper, numpy_helper, dt_s: float, settings: IntegralSetting
         const("integral.max", settings.limit_m),
     ]
     n = helper.make_node
+    if settings.speed_m_s is None:
+        inside = [n("LessOrEqual", ["integral.norm", "integral.radius_m"], ["integral.inside"], name="integral.inside")]
+    else:
+        initializers += [const("integral.u_starts", [6], np.int64), const("integral.u_ends", [9], np.int64),
+                         const("integral.speed_m_s", settings.speed_m_s)]
+        inside = _speed_condition_nodes(n)
     nodes = [
         *_norm_nodes(n, "e", "", "norm"),
-        *([n("LessOrEqual", ["integral.norm", "integral.radius_m"], ["integral.inside"], name="integral.inside")]
-          if settings.speed_m_s is None else _speed_condition_nodes(n, initializers, const, settings.speed_m_s)),
+        *inside,
         n("Mul", ["integral.e", "integral.gain_dt"], ["integral.step_full"], name="integral.step_full"),
         n("Where", ["integral.inside", "integral.step_full", "integral.zero"], ["integral.step"], name="integral.step"),
         n("Add", [STATE_INPUT, "integral.step"], ["integral.sum"], name="integral.sum"),
@@ -152,12 +157,10 @@ def _norm_nodes(n, vector: str, prefix: str, norm: str) -> list:
     ]
 
 
-def _speed_condition_nodes(n, initializers: list, const, speed_m_s: float) -> list:
+def _speed_condition_nodes(n) -> list:
     """``integral.inside`` where the integral also has a speed condition: ``|e| <= R`` and
-    ``|(u, v, w)| <= S``, the speed summed as ``|e|`` is, ``(u*u + v*v) + w*w`` in double
-    (appends its constants to ``initializers``)."""
-    initializers += [const("integral.u_starts", [6], np.int64), const("integral.u_ends", [9], np.int64),
-                     const("integral.speed_m_s", speed_m_s)]
+    ``|(u, v, w)| <= S``, the speed summed as ``|e|`` is, ``(u*u + v*v) + w*w`` in double (its
+    constants ``integral.u_starts``, ``u_ends`` and ``speed_m_s`` are the caller's)."""
     return [
         n("LessOrEqual", ["integral.norm", "integral.radius_m"], ["integral.near"], name="integral.near"),
         *_norm_nodes(n, "u", "u", "speed"),

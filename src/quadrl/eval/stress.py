@@ -364,13 +364,17 @@ def job_path(out: Path, job: Job) -> Path:
     return out / "jobs" / f"{job.controller}-{job.axis}.json"
 
 
+NOT_FLOWN = "not flown yet"
+""":func:`job_problem`'s reason for a job without a file (nothing to say on ``--resume``)."""
+
+
 def job_problem(path: Path, job: Job) -> tuple[dict | None, str | None]:
     """``(record, None)`` for a finished job's file that fits ``job``, else ``(None, why)``: missing,
     damaged, of another protocol (fields, files) or with other counts."""
     try:
         record = json.loads(path.read_text())
     except FileNotFoundError:
-        return None, "not flown yet"
+        return None, NOT_FLOWN
     except (OSError, ValueError) as err:
         return None, f"unreadable ({type(err).__name__})"
     if not isinstance(record, dict) or record.get("job") != json.loads(json.dumps(job.identity())):
@@ -461,7 +465,7 @@ def run_jobs(jobs: list[Job], out: Path, *, backend: str = "local", workers: int
         if rec is not None:
             records[i] = rec
         else:
-            if why is not None and why != "not flown yet":
+            if why is not None and why != NOT_FLOWN:
                 print(f"stress --resume: {job_path(out, job).relative_to(out)}: {why}; flying it again", file=sys.stderr, flush=True)
             todo.append(i)
     total = sum(j.flights for j in jobs)

@@ -117,6 +117,13 @@ DEFAULT_INTEGRAL = IntegralSettings()
 """K, R, L of the module: every policy whose file records no others."""
 
 
+def _length(v: np.ndarray) -> np.ndarray:
+    """``|v|`` of ``(N, 3)`` rows, ``v^2`` summed as ``(x^2 + y^2) + z^2``: the order the C and ONNX
+    exports use, so that all three decide "within R" and "within S" alike to the last bit (numpy's
+    SIMD sums may pair otherwise)."""
+    return np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2])
+
+
 class PositionIntegral:
     """The integral of the observed position error of ``N`` vehicles, and the shifted observation."""
 
@@ -141,13 +148,10 @@ class PositionIntegral:
         """Integrate one step of observations ``(N, 12)`` (float64, as checked by the controller)
         and return what the policy reads: a copy with ``e`` replaced by ``e + I`` (float32)."""
         e = obs[:, E_POS]
-        # |e|^2 summed as ((x^2 + y^2) + z^2), the order the C and ONNX exports use, so that all
-        # three decide "within R" alike to the last bit (numpy's SIMD sums may pair otherwise).
         k = self.settings
-        near = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]) <= k.radius_m
-        if k.speed_m_s is not None:  # and at rest: nothing winds up on the way in (same order of sums)
-            v = obs[:, BODY_VEL]
-            near &= np.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1] + v[:, 2] * v[:, 2]) <= k.speed_m_s
+        near = _length(e) <= k.radius_m
+        if k.speed_m_s is not None:  # and at rest: nothing winds up on the way in
+            near &= _length(obs[:, BODY_VEL]) <= k.speed_m_s
         self.value += np.where(near[:, None], e * (k.gain_per_s * self.dt), 0.0)
         np.clip(self.value, -k.limit_m, k.limit_m, out=self.value)
         shifted = obs.astype(np.float32)

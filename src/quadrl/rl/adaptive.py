@@ -138,7 +138,7 @@ class AdaptiveConfig:
     efficiency) in the ``min_thrust_to_weight`` check, instead of every other motor at its cap
     (``3 + f``), which admits loads and caps that cannot be flown level (README, round 5). The yaw
     torque is left unbalanced, as a vehicle with a weak motor must let its yaw go. False [chosen:
-    as round 4 was trained; not yet measured with it on]."""
+    as round 4 was trained; measured on in round 6 at two training seeds, which disagree: README]."""
     mirror: bool = False
     """Train on the half-turn mirror images as well (:mod:`quadrl.policy.symmetry`,
     :func:`mirror_half`): every minibatch has a random half of its transitions mirrored, the
