@@ -3,6 +3,7 @@ several runs (local processes or Ray) end in a selection."""
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -303,3 +304,138 @@ def test_an_adaptive_checkpoint_from_before_the_fade_resumes_without_it():
     assert config_from_dict(saved).adaptive.survival_bonus_final == 0.1
     del saved["adaptive"]["survival_bonus_final"]
     assert config_from_dict(saved).adaptive.survival_bonus_final is None
+
+
+# ----------------------------------------------------------------------------- warm start
+def _finished_policy(tmp_path) -> Path:
+    train(TrainConfig("fully-learned", TINY, seed=1, test_every=100, checkpoint_every=100), tmp_path / "first", progress=False)
+    return tmp_path / "first" / POLICY
+
+
+def test_a_warm_start_begins_from_the_policy_and_its_warmup_moves_only_the_critics(tmp_path):
+    from quadrl.policy.file import load_policy
+
+    start = _finished_policy(tmp_path)
+    tensors, _ = load_policy(start)
+    warm = replace(TINY, episodes=4, initial_random_steps=0, initial_alpha=0.02)
+    # A warm-up longer than the run: the actor and the temperature stay, the critics learn.
+    state = train(TrainConfig("fully-learned", warm, seed=2, test_every=100, checkpoint_every=100,
+                              init_policy=str(start), critic_warmup=10_000), tmp_path / "held", progress=False)
+    assert state.gradient_steps > 0
+    for name, value in state.agent.actor.state_dict().items():
+        assert torch.equal(value, tensors[name]), name
+    assert state.agent.alpha == pytest.approx(0.02)
+    fresh = SACConfig(**{**TINY.__dict__, "initial_alpha": 0.02})
+    from quadrl.rl.sac import SAC
+
+    untrained = SAC(fresh, seed=2)
+    assert not all(torch.equal(a, b) for a, b in zip(state.agent.critics.parameters(), untrained.critics.parameters()))
+    # Past the warm-up the actor learns too; the policy file records where it started.
+    moved = train(TrainConfig("fully-learned", warm, seed=2, test_every=100, checkpoint_every=100,
+                              init_policy=str(start), critic_warmup=4), tmp_path / "moved", progress=False)
+    assert not all(torch.equal(v, tensors[k]) for k, v in moved.agent.actor.state_dict().items())
+    _, meta = load_policy(tmp_path / "moved" / POLICY)
+    import hashlib
+
+    assert meta["warm_start"] == {"policy": POLICY, "sha256": hashlib.sha256(start.read_bytes()).hexdigest(),
+                                  "critic_warmup": 4, "initial_alpha": 0.02, "prior_weight": 0.0}
+    _, plain = load_policy(start)
+    assert "warm_start" not in plain
+
+
+def test_a_warm_started_run_resumes_exactly_without_its_starting_file(tmp_path):
+    start = _finished_policy(tmp_path)
+    copy = tmp_path / "start.safetensors"
+    shutil.copy(start, copy)
+    warm = replace(TINY, initial_random_steps=0, initial_alpha=0.05, prior_weight=0.5)
+    config = TrainConfig("fully-learned", warm, seed=3, test_every=4, checkpoint_every=2, init_policy=str(copy), critic_warmup=20)
+    whole = train(config, tmp_path / "a", progress=False)
+    train(config, tmp_path / "b", progress=False, stop_after_episodes=6)
+    copy.unlink()  # the checkpoint has the actor: the file is read at the start only
+    resumed = train(config, tmp_path / "b", resume=True, progress=False)
+    assert resumed.gradient_steps == whole.gradient_steps > 20
+    for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
+        assert torch.equal(a, b)
+    assert resumed.warm_start == whole.warm_start and resumed.warm_start["critic_warmup"] == 20
+    for a, b in zip(whole.agent.prior.parameters(), resumed.agent.prior.parameters()):  # the anchor came back
+        assert torch.equal(a, b)
+
+
+def test_the_prior_anchor_pulls_the_actor_back_and_is_nothing_at_its_start():
+    from quadrl.rl.sac import SAC
+
+    rng = np.random.default_rng(0)
+    batch = {"obs": rng.normal(size=(64, 12)), "action": rng.uniform(-1, 1, (64, 4)), "reward": rng.normal(size=64),
+             "next_obs": rng.normal(size=(64, 12)), "terminated": np.zeros(64)}
+    batch = {k: torch.as_tensor(v, dtype=torch.float32) for k, v in batch.items()}
+
+    def agent(weight, prior=True):
+        a = SAC(replace(TINY, prior_weight=weight), seed=5)
+        if prior:
+            a.set_prior(a.actor.state_dict())
+        return a
+
+    # At the start the actor is its prior: the anchor's gradient is zero, the step the plain one.
+    anchored, plain = agent(10.0), agent(0.0, prior=False)
+    torch.manual_seed(1)
+    anchored.update(dict(batch))
+    torch.manual_seed(1)
+    plain.update(dict(batch))
+    for a, b in zip(anchored.actor.parameters(), plain.actor.parameters()):
+        assert torch.equal(a, b)
+
+    # Anchored to another actor, the actor comes towards it; without the weight it does not.
+    other = SAC(TINY, seed=6).actor.state_dict()
+
+    def distance_ratio(weight):
+        a = SAC(replace(TINY, prior_weight=weight), seed=5)
+        a.set_prior(other)
+
+        def distance():
+            with torch.no_grad():
+                return float((a.actor.deterministic(batch["obs"]) - a.prior.deterministic(batch["obs"])).square().mean())
+
+        before = distance()
+        for _ in range(100):
+            a.update(dict(batch))
+        return distance() / before
+
+    pulled, free = distance_ratio(100.0), distance_ratio(0.0)
+    assert pulled < 0.5 * free, (pulled, free)
+
+
+def test_a_default_start_is_the_random_actor_at_temperature_one():
+    from quadrl.rl.sac import SAC
+
+    agent = SAC(TINY, seed=0)
+    assert float(agent.log_alpha.detach()) == 0.0 and agent.log_alpha.dtype == torch.float32
+
+
+def test_bad_warm_starts_get_one_line(tmp_path, capsys):
+    from quadrl.cli import main
+
+    start = _finished_policy(tmp_path)
+    with pytest.raises(ValueError, match=r"--init-policy .*: its actor has hidden sizes \[32, 32\], this run's preset 'test' has \[64, 64\]"):
+        train(TrainConfig("fully-learned", replace(TINY, hidden=(64, 64)), init_policy=str(start)), tmp_path / "x", progress=False)
+    with pytest.raises(ValueError, match=r"--init-policy: policy file .* holds a 'fully-learned' policy, not a 'cascade' one"):
+        train(TrainConfig("cascade", TINY, init_policy=str(start)), tmp_path / "y", progress=False)
+    with pytest.raises(ValueError, match=r"critic_warmup \(--critic-warmup\) = -1 must be an integer >= 0"):
+        TrainConfig("fully-learned", TINY, critic_warmup=-1)
+    with pytest.raises(ValueError, match=r"initial_alpha = 0.0 must be a number in \[1e-06, 100\]"):
+        SACConfig(initial_alpha=0.0)
+    for argv, message in ((["--init-policy", str(tmp_path / "none.safetensors")], "--init-policy: policy file .* does not exist"),
+                          (["--initial-alpha", "nan"], r"--initial-alpha = nan must be a number in \[1e-06, 100\]"),
+                          (["--critic-warmup", "-3"], r"--critic-warmup = -3 must be an integer in \[0, 10000000\]")):
+        try:
+            code = main(["train", "--controller", "fully-learned", "--out", str(tmp_path / "z"), *argv])
+        except SystemExit as stop:
+            code = stop.code
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and re.search(message, err[-1]) and not any("Traceback" in line for line in err), err
+    assert not (tmp_path / "z").exists() or not any((tmp_path / "z").iterdir())  # refused before any work
+    # A resumed warm start does not need its starting file (its checkpoint has the actor): the
+    # missing file is not what stops this one, the missing checkpoint is.
+    code = main(["train", "--controller", "fully-learned", "--out", str(tmp_path / "z"), "--resume",
+                 "--init-policy", str(tmp_path / "gone.safetensors")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "--resume: no checkpoint at" in err[-1], err

@@ -199,6 +199,13 @@ def validate_train(args: argparse.Namespace) -> None:
         args.adaptive = adaptive_config_file(args.adaptive_config, args.history)  # a bad file fails before training starts
     if args.backend == "ray":
         _require_ray("--backend ray")
+    if args.init_policy is not None and not args.resume:  # a resumed run has its actor in its checkpoint
+        from quadrl.policy.file import load_policy
+
+        try:
+            load_policy(args.init_policy, args.controller)  # a missing or foreign file fails before any training
+        except ValueError as err:
+            raise ValueError(f"--init-policy: {err}") from None
     if args.velocity_gains is not None:
         from quadrl.controllers.pose_pid import VelocityPID
 
@@ -254,8 +261,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         from quadrl.rl.adaptive import AdaptiveConfig
 
         adaptive = AdaptiveConfig(history=8 if args.history is None else args.history)
+    if args.init_policy is not None:
+        overrides["initial_random_steps"] = 0  # a warm start collects with its actor from the first step
+    if args.initial_alpha is not None:
+        overrides["initial_alpha"] = args.initial_alpha
+    if args.prior_weight:
+        overrides["prior_weight"] = args.prior_weight
     config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed,
-                         velocity_gains=args.velocity_gains, adaptive=adaptive)
+                         velocity_gains=args.velocity_gains, adaptive=adaptive, init_policy=args.init_policy,
+                         critic_warmup=args.critic_warmup)
     if args.runs == 1 and args.backend == "local":
         state = train(config, out, resume=args.resume, progress=not args.quiet, device=args.device)
         last = state.metrics[-1] if state.metrics else {}
@@ -448,6 +462,19 @@ def build_parser() -> argparse.ArgumentParser:
               "shares, loads, curriculum, bonus, ranges; any subset, the rest default; --history wins over its history)")
     _arg(tr, "--velocity-gains", default=None,
          help="cascade only: the velocity PID's gains, a file or a shipped name (default: the shipped tuned-velocity)")
+    _arg(tr, "--init-policy", default=None,
+         help="warm start: a policy file of this controller (same preset sizes and --history) whose actor the run starts "
+              "from, to fine-tune it; the critics start fresh and there are no uniform-random steps")
+    _arg(tr, "--critic-warmup", type=int, default=0, check=checks.integer(0, 10_000_000),
+         help="gradient steps at the start in which only the critics learn, 0 to 10000000 (default %(default)s; "
+              "with --init-policy, so that the fresh critics learn the actor's values before they move it)")
+    _arg(tr, "--initial-alpha", type=float, default=None, check=checks.number(1e-6, 100.0),
+         help="the entropy temperature the run starts at, 1e-06 to 100 (default 1, SPEC 7; a warm start: about where "
+              "the policy's run ended, its metrics.csv's last alpha)")
+    _arg(tr, "--prior-weight", type=float, default=0.0, check=checks.number(0.0, 100.0),
+         help="with --init-policy: weight of the actor's pull back to the actions of the policy it began from, 0 to 100, "
+              "times the critics' mean |Q| (default %(default)s: none; without it the shipped adaptive actor crashed "
+              "within 1100 gradient steps of the warm-up)")
     _arg(tr, "--resume", action="store_true", help="continue from the checkpoint(s) in --out")
     _arg(tr, "--out", default=None, check=checks.output_dir,
          help="output folder, created if missing (default results/train/CONTROLLER-PRESET)")

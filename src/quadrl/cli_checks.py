@@ -52,6 +52,17 @@ def integer(minimum: int, maximum: int | None = None, why: str = "") -> Check:
     return check
 
 
+def number(minimum: float, maximum: float) -> Check:
+    """A finite number in ``[minimum, maximum]``."""
+
+    def check(option: str, value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and minimum <= value <= maximum):
+            raise OptionError(f"{option} = {_show(value)} must be a number in [{minimum:g}, {maximum:g}]")
+        return value
+
+    return check
+
+
 COUNT = integer(1)
 """How many of something (tests, iterations, runs, episodes ...): at least one."""
 

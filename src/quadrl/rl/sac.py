@@ -66,6 +66,20 @@ class SACConfig:
     crash-short episodes about one update per transition."""
     target_entropy: float = -4.0
     """Entropy target, minus the action dimension [paper 4.1]."""
+    initial_alpha: float = 1.0
+    """The temperature the run starts at (1: ``log alpha = 0``, as SPEC 7 starts). A warm start
+    (``TrainConfig.init_policy``) starts near the temperature its actor ended at: from 1, the
+    entropy term would widen a finished actor again before the temperature came down (the
+    shipped adaptive run ended at 0.005, about 18 000 gradient steps of ``alpha_lr`` away)."""
+
+    prior_weight: float = 0.0
+    """A warm start's anchor [chosen, after measurement]: the actor's loss adds ``prior_weight *
+    mean|Q| * mean((mu(s) - mu_0(s))^2)``, the squared distance of its deterministic actions from
+    those of the actor it started from (``TrainConfig.init_policy``), scaled by the critics'
+    magnitude as TD3+BC scales its behaviour term (Fujimoto and Gu, 2021), so that one weight
+    fits any reward scale. 0: none (SPEC 7). Why: the shipped adaptive actor fine-tuned without it
+    crashed every test flight within 1 100 gradient steps of the critics' 10 000-step warm-up
+    (fresh critics, trained on the actor's own narrow actions, point its gradient off the data)."""
 
     def __post_init__(self):
         positive_ints = ("episodes", "num_envs", "buffer_size", "batch_size")
@@ -88,6 +102,12 @@ class SACConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value < 1.0):
                 raise ValueError(f"SAC config: {name} = {value!r} must be in (0, 1)")
+        alpha = self.initial_alpha
+        if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not (math.isfinite(alpha) and 1e-6 <= alpha <= 100.0):
+            raise ValueError(f"SAC config: initial_alpha = {alpha!r} must be a number in [1e-06, 100]")
+        weight = self.prior_weight
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
+            raise ValueError(f"SAC config: prior_weight = {weight!r} must be a number in [0, 100]")
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"SAC config: gamma = {self.gamma!r} must be in [0, 1)")
         if not 0.0 < self.tau <= 1.0:
@@ -276,17 +296,27 @@ class SAC:
         self.targets = TwinCritic(obs_dim + self.privileged_dim, act_dim, config.hidden).to(self.device)
         self.targets.load_state_dict(self.critics.state_dict())
         self.targets.requires_grad_(False)
-        self.log_alpha = torch.zeros((), requires_grad=True, device=self.device)
+        self.log_alpha = torch.tensor(math.log(config.initial_alpha), requires_grad=True, device=self.device)
         self.actor_opt = _adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = _adam(self.critics.parameters(), config.critic_lr)
         self.alpha_opt = _adam([self.log_alpha], config.alpha_lr)
+        self.prior: Actor | None = None
+        """The actor a warm start began from, fixed (:meth:`set_prior`); None: no anchor."""
+
+    def set_prior(self, state_dict: dict[str, torch.Tensor]) -> None:
+        """Fix the actor of these tensors as the anchor of ``config.prior_weight``."""
+        self.prior = Actor(self.actor.body[0].in_features, self.actor.mean.out_features, self.config.hidden).to(self.device)
+        self.prior.load_state_dict(state_dict)
+        self.prior.requires_grad_(False)
 
     @property
     def alpha(self) -> float:
         return float(self.log_alpha.detach().exp())
 
-    def update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        """One gradient step of the critics, the actor and the temperature, then Polyak."""
+    def update(self, batch: dict[str, torch.Tensor], *, actor: bool = True) -> dict[str, float]:
+        """One gradient step of the critics, the actor and the temperature, then Polyak.
+        ``actor=False``: the critics' step and Polyak only, the actor and the temperature kept
+        (a warm start's critic warm-up, ``TrainConfig.critic_warmup``)."""
         c = self.config
         batch = {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
         obs, act, rew, nxt, term = batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["terminated"]
@@ -307,11 +337,20 @@ class SAC:
         self.critic_opt.zero_grad(set_to_none=True)
         critic_loss.backward()
         self.critic_opt.step()
+        if not actor:
+            polyak_update(self.targets, self.critics, c.tau)
+            critic, log_alpha = torch.stack([critic_loss.detach(), self.log_alpha.detach()]).tolist()
+            return {"critic_loss": critic, "actor_loss": float("nan"), "alpha": math.exp(log_alpha), "entropy": float("nan")}
 
         new_act, logp = self.actor.sample(obs)
         # The actor's gradient flows through the (just updated) critics to the actions only.
         q_new = self.critics(seen, new_act, frozen=True).min(dim=0).values
         actor_loss = (alpha * logp - q_new).mean()
+        if self.prior is not None and c.prior_weight > 0.0:
+            with torch.no_grad():
+                anchor = self.prior.deterministic(obs)
+            distance = (self.actor.deterministic(obs) - anchor).square().mean()
+            actor_loss = actor_loss + c.prior_weight * q_new.detach().abs().mean() * distance
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()

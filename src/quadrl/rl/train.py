@@ -60,6 +60,15 @@ class TrainConfig:
     The policy file keeps the gains it was trained with."""
     adaptive: AdaptiveConfig | None = None
     """``adaptive`` only: its history window and training distribution (None: the defaults)."""
+    init_policy: str | None = None
+    """A warm start: a policy file of this controller (the same hidden sizes and window) whose actor
+    the run starts from instead of a random one, to fine-tune it on this run's distribution; the
+    critics start fresh (the policy file holds no critics). Read once, when the run starts: a
+    resumed run takes the actor from its checkpoint. None: a random actor, as SPEC 7."""
+    critic_warmup: int = 0
+    """Gradient steps at the run's start in which only the critics learn (the actor and the
+    temperature kept), so that a warm-started actor is not pulled by critics that have not yet
+    learned its values. 0: none."""
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
@@ -75,6 +84,14 @@ class TrainConfig:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 1")
         if self.velocity_gains is not None and self.controller != "cascade":
             raise ValueError(f"velocity_gains (--velocity-gains) is for the cascade only, not controller = {self.controller!r}")
+        warmup = self.critic_warmup
+        if isinstance(warmup, bool) or not isinstance(warmup, (int, np.integer)) or warmup < 0:
+            raise ValueError(f"critic_warmup (--critic-warmup) = {warmup!r} must be an integer >= 0 (gradient steps)")
+        if self.init_policy is not None and not isinstance(self.init_policy, str):
+            raise ValueError(f"init_policy (--init-policy) = {self.init_policy!r} must be a path (a string) or null")
+        if self.sac.prior_weight > 0 and self.init_policy is None:
+            raise ValueError(f"prior_weight (--prior-weight) = {self.sac.prior_weight!r} anchors a warm start's actor to "
+                             "the one it began from: give --init-policy (or leave it at 0)")
 
 
 def velocity_gains_of(env) -> dict | None:
@@ -119,6 +136,9 @@ class TrainState:
     metrics: list[dict] = field(default_factory=list)
     recent_returns: list[float] = field(default_factory=list)
     losses: dict = field(default_factory=dict)
+    warm_start: dict | None = None
+    """What the run started from (``TrainConfig.init_policy``): the policy's file name and SHA-256
+    as read at the start, the critic warm-up and the starting temperature; None: a random actor."""
 
 
 def set_threads(threads: int | None = None) -> int:
@@ -136,7 +156,37 @@ def set_threads(threads: int | None = None) -> int:
     return n
 
 
-def new_state(config: TrainConfig, device: str | torch.device | None = "cpu") -> TrainState:
+def warm_start_actor(config: TrainConfig, width: int) -> tuple[dict[str, torch.Tensor], dict]:
+    """The actor tensors of ``config.init_policy``, checked to fit the run (a policy of its
+    controller, with its hidden sizes and, adaptive, its window), and the record of them the
+    run's policy file keeps (:attr:`TrainState.warm_start`). ``ValueError`` (one line naming the
+    file, what differs and what to do) otherwise."""
+    import hashlib
+
+    from quadrl.policy.file import load_policy
+
+    path = config.init_policy
+    try:
+        state, meta = load_policy(path, config.controller)
+    except ValueError as err:
+        raise ValueError(f"--init-policy: {err}") from None
+    hidden = tuple(config.sac.hidden)
+    if tuple(meta["hidden"]) != hidden:
+        raise ValueError(f"--init-policy {path}: its actor has hidden sizes {meta['hidden']}, this run's preset "
+                         f"{config.sac.preset!r} has {list(hidden)}; warm-start a run of the policy's sizes")
+    if meta["obs_dim"] != width:
+        raise ValueError(f"--init-policy {path}: its actor reads {meta['obs_dim']} inputs (history {meta.get('history')}), "
+                         f"this run's {width} (history {config.adaptive.history if config.adaptive else None}); "
+                         "give the policy's --history")
+    record = {"policy": Path(path).name, "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest(),
+              "critic_warmup": config.critic_warmup, "initial_alpha": config.sac.initial_alpha,
+              "prior_weight": config.sac.prior_weight}
+    return state, record
+
+
+def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *, warm_start: bool = True) -> TrainState:
+    """A run at its start: the environment reset at the run's seed, a fresh learner (its actor
+    from ``config.init_policy`` where one is given and ``warm_start``), an empty buffer."""
     c = config.sac
     if config.adaptive is not None:
         env = AdaptiveTrainingEnv(c.num_envs, config.adaptive)
@@ -146,8 +196,15 @@ def new_state(config: TrainConfig, device: str | torch.device | None = "cpu") ->
         env = make_env(config.controller, c.num_envs, velocity_gains=config.velocity_gains)
         width, privileged = 12, 0
     obs, _ = env.reset(seed=config.seed)
+    agent = SAC(c, obs_dim=width, seed=config.seed, device=device, privileged_dim=privileged)
+    record = None
+    if config.init_policy is not None and warm_start:
+        tensors, record = warm_start_actor(config, width)
+        agent.actor.load_state_dict(tensors)
+        if c.prior_weight > 0:
+            agent.set_prior(tensors)
     return TrainState(
-        agent=SAC(c, obs_dim=width, seed=config.seed, device=device, privileged_dim=privileged),
+        agent=agent, warm_start=record,
         buffer=ReplayBuffer(c.buffer_size, width, 4, privileged, discounted=config.adaptive is not None),
         env=env,
         obs=obs,
@@ -266,7 +323,7 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                     batch = state.buffer.sample(c.batch_size, state.rng)
                     if config.adaptive is not None and config.adaptive.mirror:
                         batch = mirror_half(batch, config.adaptive.history, state.rng)
-                    state.losses = state.agent.update(batch)
+                    state.losses = state.agent.update(batch, actor=state.gradient_steps >= config.critic_warmup)
                     state.gradient_steps += 1
             if by_steps:
                 bar.update(state.env_steps - steps_before)
@@ -303,7 +360,8 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
         save_policy(out / POLICY, state.agent.actor, {
             "hidden": list(c.hidden), "controller": config.controller, "preset": c.preset, "seed": config.seed,
             "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(state.env),
-            **({"history": config.adaptive.history, "adaptive": config.adaptive.to_dict()} if config.adaptive is not None else {})})
+            **({"history": config.adaptive.history, "adaptive": config.adaptive.to_dict()} if config.adaptive is not None else {}),
+            **({"warm_start": state.warm_start} if state.warm_start is not None else {})})
     return state
 
 
@@ -390,6 +448,8 @@ def save_checkpoint(path: Path, state: TrainState, config: TrainConfig) -> None:
                    "arrays": {k: torch.from_numpy(v[: state.buffer.size]) for k, v in state.buffer.arrays.items()}},
         "env": state_tree.capture(state.env),
         "rest": state_tree.capture({k: getattr(state, k) for k in _REST}),
+        "warm_start": state_tree.capture(state.warm_start),
+        **({"prior": agent.prior.state_dict()} if agent.prior is not None else {}),
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
@@ -421,7 +481,7 @@ def load_checkpoint(path: Path, device: str | torch.device | None = "cpu") -> tu
     except Exception as e:  # the checksum matched, so this is a checkpoint of another quadrl version
         raise ValueError(f"{path} holds a checkpoint this quadrl cannot read ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); {remedy}") from None
     c = config.sac
-    state = new_state(config, device)  # the template the saved state is written into
+    state = new_state(config, device, warm_start=False)  # the template the saved state is written into
     agent = state.agent
     try:
         agent.actor.load_state_dict(payload["actor"])
@@ -432,6 +492,8 @@ def load_checkpoint(path: Path, device: str | torch.device | None = "cpu") -> tu
         agent.actor_opt.load_state_dict(payload["actor_opt"])
         agent.critic_opt.load_state_dict(payload["critic_opt"])
         agent.alpha_opt.load_state_dict(payload["alpha_opt"])
+        if "prior" in payload:
+            agent.set_prior(payload["prior"])
         torch.set_rng_state(payload["torch_rng"])
         cuda_rng = payload.get("cuda_rng")
         if agent.device.type == "cuda" and cuda_rng is not None and cuda_rng.numel():
@@ -446,4 +508,6 @@ def load_checkpoint(path: Path, device: str | torch.device | None = "cpu") -> tu
         raise ValueError(f"{path} does not fit this quadrl's {c.preset!r} run ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}); {remedy}") from None
     for k in _REST:
         setattr(state, k, rest[k])
+    # A checkpoint of before warm starts has none; one of a random start holds None.
+    state.warm_start = state_tree.restore(None, payload["warm_start"]) if "warm_start" in payload else None
     return state, config
