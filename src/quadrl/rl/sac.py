@@ -71,15 +71,15 @@ class SACConfig:
     (``TrainConfig.init_policy``) starts near the temperature its actor ended at: from 1, the
     entropy term would widen a finished actor again before the temperature came down (the
     shipped adaptive run ended at 0.005, about 18 000 gradient steps of ``alpha_lr`` away)."""
-
     prior_weight: float = 0.0
     """A warm start's anchor [chosen, after measurement]: the actor's loss adds ``prior_weight *
     mean|Q| * mean((mu(s) - mu_0(s))^2)``, the squared distance of its deterministic actions from
     those of the actor it started from (``TrainConfig.init_policy``), scaled by the critics'
     magnitude as TD3+BC scales its behaviour term (Fujimoto and Gu, 2021), so that one weight
     fits any reward scale. 0: none (SPEC 7). Why: the shipped adaptive actor fine-tuned without it
-    crashed every test flight within 1 100 gradient steps of the critics' 10 000-step warm-up
-    (fresh critics, trained on the actor's own narrow actions, point its gradient off the data)."""
+    crashed every test flight within 230 gradient steps of the critics' 10 000-step warm-up
+    (fresh critics, trained on the actor's own narrow actions, point its gradient off the data);
+    with 0.3 or 1 it flew on (README "Warm start")."""
 
     def __post_init__(self):
         positive_ints = ("episodes", "num_envs", "buffer_size", "batch_size")
