@@ -464,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
          help="cascade only: the velocity PID's gains, a file or a shipped name (default: the shipped tuned-velocity)")
     _arg(tr, "--init-policy", default=None,
          help="warm start: a policy file of this controller (same preset sizes and --history) whose actor the run starts "
-              "from, to fine-tune it; the critics start fresh and there are no uniform-random steps")
+              "from, to fine-tune it; the critics start fresh and there are no uniform-random steps (default: none, a random actor)")
     _arg(tr, "--critic-warmup", type=int, default=0, check=checks.integer(0, 10_000_000),
          help="gradient steps at the start in which only the critics learn, 0 to 10000000 (default %(default)s; "
               "with --init-policy, so that the fresh critics learn the actor's values before they move it)")
