@@ -388,3 +388,16 @@ def test_parallel_run_writes_the_serial_runs_files(tmp_path):
             a, b = (json.loads(x) for x in (a, b))
             a.pop("wall_time_s"), b.pop("wall_time_s")
         assert a == b, name
+
+
+def test_the_adaptive_training_curve_says_where_a_warm_start_began(tiny_report):
+    from quadrl.controllers.learned import shipped_policy_path
+    from quadrl.policy.file import load_policy
+
+    record = load_policy(shipped_policy_path("adaptive"))[1].get("warm_start")
+    text = (tiny_report / "report.md").read_text()
+    said = "The run was a warm start: it began at the actor of"
+    if record is None:  # a shipped policy trained from a random actor says nothing of the kind
+        assert said not in text
+    else:
+        assert f"{said} {record['policy']} (SHA-256 {record['sha256'][:12]}...)" in text

@@ -100,8 +100,10 @@ def tuning_logs(config: ReproduceConfig) -> dict[str, Path]:
 
 
 def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: Path,
-                 logs: dict[str, Path] | None = None, adaptive_runs: list[list[dict]] | None = None) -> dict[str, tuple[str, str]]:
-    """Draw every figure the data allows; returns ``key -> (file name, caption)``."""
+                 logs: dict[str, Path] | None = None, adaptive_runs: list[list[dict]] | None = None,
+                 adaptive_warm_start: dict | None = None) -> dict[str, tuple[str, str]]:
+    """Draw every figure the data allows; returns ``key -> (file name, caption)``. ``adaptive_warm_start``:
+    the ``warm_start`` record of the policy whose curve ``adaptive_runs`` is (its caption says so)."""
     made = {}
     band = f"Symlog axis: linear within ±{figures.LINEAR_WITHIN:g} (dashed red lines), logarithmic outside."
     for experiment in ("waypoint", "payload"):
@@ -121,7 +123,10 @@ def make_figures(results: Results, curves: dict[str, list[list[dict]]], folder: 
     if adaptive_runs and any(adaptive_runs):
         made["training-adaptive"] = (_save(figures.adaptive_training_curves(adaptive_runs), folder / "training-curves-adaptive.png"),
                                      "Test points of the adaptive controller's training against the transitions collected, on "
-                                     "its own three-leg training course (16 test vehicles of each family, so each point is noisy).")
+                                     "its own three-leg training course (16 test vehicles of each family, so each point is noisy)."
+                                     + (f" The run was a warm start: it began at the actor of {adaptive_warm_start['policy']} "
+                                        f"(SHA-256 {str(adaptive_warm_start['sha256'])[:12]}...), not a random one, so its curve starts "
+                                        "where that policy's training ended." if adaptive_warm_start else ""))
     if any(r.trajectories for (c, e), r in results.experiments.items() if e == "payload"):
         for plane in ("xy", "xz"):
             made[f"heatmap-{plane}"] = (_save(figures.payload_heatmaps(results, plane), folder / f"payload-heatmap-{plane}.png"),
@@ -393,7 +398,13 @@ def reproduce(config: ReproduceConfig = ReproduceConfig(), out: str | Path = "re
         curves = {n: read_training_runs(shipped_training_files(n)) for n in PAPER_LEARNED if n in config.controllers and n not in config.policies}
     adaptive_runs = (read_training_runs(shipped_training_files("adaptive"))
                      if "adaptive" in config.controllers and "adaptive" not in config.policies else None)
-    made = make_figures(results, curves, out / "figures", tuning_logs(config), adaptive_runs)
+    warm_start = None
+    if adaptive_runs is not None:
+        from quadrl.controllers.learned import shipped_policy_path
+        from quadrl.policy.file import load_policy
+
+        warm_start = load_policy(shipped_policy_path("adaptive"), "adaptive")[1].get("warm_start")
+    made = make_figures(results, curves, out / "figures", tuning_logs(config), adaptive_runs, warm_start)
     robust = None
     if config.stress_tests:
         from quadrl.report import robustness
