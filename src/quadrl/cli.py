@@ -474,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(tr, "--prior-weight", type=float, default=0.0, check=checks.number(0.0, 100.0),
          help="with --init-policy: weight of the actor's pull back to the actions of the policy it began from, 0 to 100, "
               "times the critics' mean |Q| (default %(default)s: none; without it the shipped adaptive actor crashed "
-              "within 1100 gradient steps of the warm-up)")
+              "within 230 gradient steps of the warm-up)")
     _arg(tr, "--resume", action="store_true", help="continue from the checkpoint(s) in --out")
     _arg(tr, "--out", default=None, check=checks.output_dir,
          help="output folder, created if missing (default results/train/CONTROLLER-PRESET)")

@@ -138,7 +138,8 @@ class TrainState:
     losses: dict = field(default_factory=dict)
     warm_start: dict | None = None
     """What the run started from (``TrainConfig.init_policy``): the policy's file name and SHA-256
-    as read at the start, the critic warm-up and the starting temperature; None: a random actor."""
+    as read at the start, the critic warm-up, the starting temperature and the anchor's weight;
+    None: a random actor."""
 
 
 def set_threads(threads: int | None = None) -> int:
