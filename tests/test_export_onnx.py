@@ -24,7 +24,8 @@ from quadrl.deploy import export
 from quadrl.deploy.onnx_export import (GAINS_KEY, INTEGRAL_KEY, OPSET, PROVENANCE_KEY, RATE_KEY, OnnxController,
                                        onnx_metadata, session, to_onnx)
 from quadrl.deploy.parity import observation_set, offset_sequences, record_flights, replay, synthetic_observations
-from quadrl.deploy.policy import ExportedPolicy, file_sha256, layers_of
+from quadrl.deploy.policy import ExportedPolicy, layers_of
+from quadrl.io import file_sha256
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 from quadrl.policy.actor import Actor
 from quadrl.policy.integral import (POSITION_INTEGRAL_GAIN, POSITION_INTEGRAL_LIMIT_M,

@@ -245,3 +245,8 @@ def _watch_parent(parent: int, owner: int) -> None:
         time.sleep(WATCHDOG_PERIOD_S)
         if os.getppid() != parent or not _alive(owner):
             os._exit(1)
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 of a file's bytes, as hex (the provenance of exports and warm starts)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

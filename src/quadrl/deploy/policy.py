@@ -27,7 +27,6 @@ one the Python controller reads (:func:`symmetry_constants` records it in the pr
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass
@@ -38,6 +37,7 @@ import numpy as np
 from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
 from quadrl.deploy.formats import EXPORTABLE
+from quadrl.io import file_sha256
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width, period_entry
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
@@ -198,9 +198,6 @@ def _finite_json(value):
         return None
     return value
 
-
-def file_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def layers_of(actor, input_size: int = OBS_SIZE) -> tuple[Dense, ...]:

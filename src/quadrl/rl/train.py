@@ -29,7 +29,7 @@ from quadrl.envs.flight import FlightStep, fly_once
 from quadrl.envs.gym_envs import WaypointVectorEnv
 from quadrl.envs.observation import E_POS
 from quadrl.envs.wrappers import VelocityCommandVectorEnv
-from quadrl.io import ViewReader, atomic_write_checked, read_checked, write_csv
+from quadrl.io import ViewReader, atomic_write_checked, file_sha256, read_checked, write_csv
 from quadrl.policy.file import save_policy
 from quadrl.rl import state_tree
 from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half
@@ -64,7 +64,9 @@ class TrainConfig:
     """A warm start: a policy file of this controller (the same hidden sizes and window) whose actor
     the run starts from instead of a random one, to fine-tune it on this run's distribution; the
     critics start fresh (the policy file holds no critics). Read once, when the run starts: a
-    resumed run takes the actor from its checkpoint. None: a random actor, as SPEC 7."""
+    resumed run takes the actor from its checkpoint. None: a random actor, as SPEC 7. The uniform-
+    random steps are still ``sac.initial_random_steps`` here; ``quadrl train --init-policy`` sets them
+    to 0, so that the warm actor collects from the first step."""
     critic_warmup: int = 0
     """Gradient steps at the run's start in which only the critics learn (the actor and the
     temperature kept), so that a warm-started actor is not pulled by critics that have not yet
@@ -162,8 +164,6 @@ def warm_start_actor(config: TrainConfig, width: int) -> tuple[dict[str, torch.T
     controller, with its hidden sizes and, adaptive, its window), and the record of them the
     run's policy file keeps (:attr:`TrainState.warm_start`). ``ValueError`` (one line naming the
     file, what differs and what to do) otherwise."""
-    import hashlib
-
     from quadrl.policy.file import load_policy
 
     path = config.init_policy
@@ -179,7 +179,7 @@ def warm_start_actor(config: TrainConfig, width: int) -> tuple[dict[str, torch.T
         raise ValueError(f"--init-policy {path}: its actor reads {meta['obs_dim']} inputs (history {meta.get('history')}), "
                          f"this run's {width} (history {config.adaptive.history if config.adaptive else None}); "
                          "give the policy's --history")
-    record = {"policy": Path(path).name, "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest(),
+    record = {"policy": Path(path).name, "sha256": file_sha256(path),
               "critic_warmup": config.critic_warmup, "initial_alpha": config.sac.initial_alpha,
               "prior_weight": config.sac.prior_weight}
     return state, record
