@@ -94,7 +94,8 @@ def test_bad_ranges_get_one_line(ranges, message):
 
 
 @pytest.mark.parametrize("field, value", [("agile_share", 1.5), ("leg_s", 0.0), ("max_load", -0.1), ("paper_hz", 0.0),
-                                          ("min_thrust_to_weight", float("inf"))])
+                                          ("min_thrust_to_weight", float("inf")), ("jump_m", 2.5), ("first_target_m", -0.1),
+                                          ("arrival_bonus", -1.0)])
 def test_bad_course_settings_get_one_line(field, value):
     with pytest.raises(ValueError, match=rf"adaptive config: {field} = .* must be a number in"):
         AdaptiveConfig(**{field: value})
@@ -142,6 +143,31 @@ def test_course_moves_the_target_and_loads_then_drops_in_flight():
             flying = core.steps == 20
             np.testing.assert_allclose(core.vehicles.m[flying], empty[flying])  # dropped again
             np.testing.assert_allclose(core.target_position[flying], task.targets[flying, 2])
+
+
+def test_longer_legs_draw_the_first_target_and_jump_further_and_leave_the_default_stream():
+    """``first_target_radius`` draws the first target (the start 1 m around it) from three more
+    uniforms; ``jump_radius`` bounds the jumps. With neither, the schedule is the one before."""
+    n = 512
+    default = _course(n)[1]
+    plain, long = (TrainingCourseTask(10, pickup_probability=1.0, drop_probability=1.0, **kw) for kw in
+                   ({"jump_radius": 1.0, "first_target_radius": 0.0}, {"jump_radius": 2.0, "first_target_radius": 1.0}))
+    envs = []
+    for task in (plain, long):
+        envs.append(QuadrotorVectorEnv(task, CoreConfig(40.0, "training"), n))
+        envs[-1].reset(seed=3)
+    np.testing.assert_array_equal(plain.targets, default.targets)
+    assert np.all(plain.targets[:, 0] == 0.0) and plain.spawn_draws == long.spawn_draws - 3
+    first = long.targets[:, 0]
+    assert np.all(np.linalg.norm(first, axis=1) <= 1.0 + 1e-12) and np.linalg.norm(first, axis=1).mean() > 0.6
+    np.testing.assert_array_equal(envs[1].core.target_position, first)
+    error = envs[1].core.measurement.error_norm
+    assert error.max() <= 1.0 + 1e-9 and error.mean() > 0.5  # the start lies in the 1 m ball around the first target
+    jumps = np.linalg.norm(np.diff(long.targets, axis=1), axis=2)
+    assert 1.0 < jumps.max() <= 2.0 + 1e-12 and (jumps > 1.5).mean() > 0.03
+    assert np.linalg.norm(long.targets, axis=2).max() <= 1.0 + 1e-12
+    with pytest.raises(ValueError, match=r"first_target_radius = 1.5 must be a number in \[0, 1\]"):
+        TrainingCourseTask(10, first_target_radius=1.5)
 
 
 def test_course_schedule_follows_the_seed():
@@ -645,3 +671,41 @@ def test_the_privileged_mirror_is_the_mirrored_flights_truth(vehicles, hz):
         action = rng.uniform(-0.2, 0.2, 4)
         core.step(np.stack([action, action[ACTION_SOURCE]]))
     assert truth[0][12 + faulty] == pytest.approx(0.6) and truth[1][12 + ACTION_SOURCE[faulty]] == pytest.approx(0.6)
+
+
+def test_the_arrival_bonus_pays_at_the_target_as_the_payload_course_counts_it():
+    """With ``arrival_bonus`` b a flying vehicle earns b per 50 ms more exactly at the steps the
+    payload course would count its waypoint reached; the flights themselves are the same."""
+    from quadrl import controllers
+    from quadrl.envs.observation import BODY_RATES, EULER_ERROR
+    from quadrl.envs.tasks import steady_at_target
+
+    quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
+    runs = []
+    for bonus in (0.0, 2.0):
+        env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, arrival_bonus=bonus), "inertia_scale_paper")
+        obs, _ = env.reset(seed=3)
+        pilot = controllers.load("fully-learned", integral=False)
+        pilot.reset(16, env.core.dt)
+        targets = Targets(np.zeros((16, 3)), np.zeros(16), np.ones(16, bool))
+        rewards, steady, flying = [], [], []
+        for _ in range(190):  # inside the first 5 s leg at 40 Hz: the target stays at the origin
+            fresh = env._needs_reset.copy()
+            obs, reward, _, _, _ = env.step(pilot.act(obs, targets))
+            targets = Targets(targets.position, targets.yaw, np.zeros(16, bool))
+            m = env.core.measurement
+            by_hand = ((m.error_norm <= 0.15) & (np.sqrt(np.mean(m.obs[:, EULER_ERROR] ** 2, axis=1)) <= 0.15)
+                       & (np.sqrt(np.mean(m.obs[:, BODY_RATES] ** 2, axis=1)) <= 0.15))
+            np.testing.assert_array_equal(steady_at_target(env.core), by_hand)
+            rewards.append(reward), steady.append(by_hand), flying.append(~fresh & (env.core.failure == 0))
+        runs.append((np.array(rewards), np.array(steady), np.array(flying)))
+    (plain, steady, flying), (paid, steady_b, _) = runs
+    np.testing.assert_array_equal(steady, steady_b)  # the bonus changes the reward, not the flight
+    assert 0.2 < steady[flying].mean() < 0.95  # the pilot arrives during the leg: both cases occur
+    np.testing.assert_allclose((paid - plain)[flying], (2.0 * 0.5 * steady)[flying], atol=1e-5)  # 25 ms / 50 ms
+
+
+@pytest.mark.parametrize("value", [-0.1, 11.0, float("nan"), True, "1"])
+def test_a_bad_arrival_bonus_is_one_line(value):
+    with pytest.raises(ValueError, match=r"adaptive config: arrival_bonus = .* must be a number in \[0, 10\]"):
+        AdaptiveConfig(arrival_bonus=value)

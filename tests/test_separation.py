@@ -110,3 +110,37 @@ def test_command_errors_are_one_line(tmp_path, capsys):
         separation_main([str(peers_only), "--controller", "adaptive"])
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--controller 'adaptive': needs it and fully-learned, cascade, pose-pid" in err
+
+
+def test_peers_from_another_run_of_the_same_protocol(tmp_path, capsys):
+    """A controller flown alone is compared with the peers of another run, as if flown beside
+    them; another seed or ladder, or a run without its stress.json, is one line."""
+    common = ["--axes", "latency", "--levels", "latency=0,1,3", "--tests", "4", "--quiet", "--workers", "1"]
+    both, alone = tmp_path / "both", tmp_path / "alone"
+    assert main(["stress", "--controllers", "fully-learned", "cascade", "pose-pid", "hover", "--out", str(both), *common]) == 0
+    assert main(["stress", "--controllers", "hover", "--out", str(alone), *common]) == 0
+    capsys.readouterr()
+    assert separation_main([str(both / "stress.csv"), "--controller", "hover"]) == 0
+    together = capsys.readouterr().out
+    assert separation_main([str(alone / "stress.csv"), "--controller", "hover", "--peers-from", str(both / "stress.csv")]) == 0
+    assert capsys.readouterr().out == together and "hover: 0 of 2 cells" in together
+    with pytest.raises(SystemExit) as e:
+        separation_main([str(alone / "stress.csv"), "--controller", "hover"])  # alone it has no peers
+    assert e.value.code == 2
+
+    meta = json.loads((both / "stress.json").read_text())
+    edits = {"seed": lambda m: m["config"].update(seed=1), "ladder": lambda m: m["ladders"].update(latency=[0, 1, 4]), "bare": None}
+    expected = {"seed": "seed = 1 there but 0 in", "ladder": "the latency ladder is 0, 1, 4 there but 0, 1, 3 in",
+                "bare": "stress.json does not exist: --peers-from needs both runs'"}
+    for name, edit in edits.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "stress.csv").write_text((both / "stress.csv").read_text())
+        if edit is not None:
+            changed = json.loads(json.dumps(meta))
+            edit(changed)
+            (tmp_path / name / "stress.json").write_text(json.dumps(changed))
+        capsys.readouterr()
+        with pytest.raises(SystemExit) as e:
+            separation_main([str(alone / "stress.csv"), "--peers-from", str(tmp_path / name / "stress.csv")])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and err.count("\n") == 1 and expected[name] in err, err

@@ -98,6 +98,20 @@ class Phase(enum.IntEnum):
         return self.name.lower()
 
 
+def steady_at_target(core: QuadrotorCore) -> np.ndarray:
+    """``(N,)`` bool: each vehicle at its target as the payload course counts a waypoint reached
+    [paper 4.2]: within 0.15 m of it, the RMS of roll, pitch and yaw error <= 0.15 rad and the RMS of
+    the body rates <= 0.15 rad/s, on the true state (no sensor noise)."""
+    obs = core.measurement.obs
+    angle_rms = np.sqrt(np.mean(obs[:, EULER_ERROR] ** 2, axis=1))
+    rate_rms = np.sqrt(np.mean(obs[:, BODY_RATES] ** 2, axis=1))
+    return (
+        (core.measurement.error_norm <= PayloadCourseTask.REACH_RADIUS_M)
+        & (angle_rms <= PayloadCourseTask.STEADY_ANGLE_RMS_RAD)
+        & (rate_rms <= PayloadCourseTask.STEADY_RATE_RMS_RAD_S)
+    )
+
+
 class PayloadCourseTask:
     """The payload pick-up and drop course [paper 4.2, SPEC 4].
 
@@ -149,15 +163,7 @@ class PayloadCourseTask:
         core.target_yaw[index] = 0.0
 
     def reached(self, core: QuadrotorCore) -> np.ndarray:
-        obs = core.measurement.obs
-        angles = obs[:, EULER_ERROR]
-        angle_rms = np.sqrt(np.mean(angles**2, axis=1))
-        rate_rms = np.sqrt(np.mean(obs[:, BODY_RATES] ** 2, axis=1))
-        return (
-            (core.measurement.error_norm <= self.REACH_RADIUS_M)
-            & (angle_rms <= self.STEADY_ANGLE_RMS_RAD)
-            & (rate_rms <= self.STEADY_RATE_RMS_RAD_S)
-        )
+        return steady_at_target(core)
 
     def after_step(self, core: QuadrotorCore, crashed):
         flying = (self.phase != Phase.DONE) & ~crashed

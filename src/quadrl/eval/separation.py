@@ -13,9 +13,12 @@ Two checks, per controller that is not one of the peers:
 Both need the peers flown on the same ladders, tests and seed: ``quadrl stress`` computes them
 when the peers are among the controllers and records them in ``stress.json``; a controller flown
 later is compared by running the suite again with ``--resume`` in the folder that holds the
-peers' finished jobs (only the new controller flies).
+peers' finished jobs (only the new controller flies), or, where it was flown alone into a folder
+of its own (``quadrl stress --controllers adaptive --policy P --out NEW``), with ``--peers-from``
+the ``stress.csv`` of a run that flew the peers: both runs' ``stress.json`` must agree on the seed,
+tests, vehicles, control rate, base disturbances and the shared axes' ladders.
 
-    .venv/bin/python -m quadrl.eval.separation STRESS_CSV [--controller adaptive]
+    .venv/bin/python -m quadrl.eval.separation STRESS_CSV [--controller adaptive] [--peers-from PEERS_STRESS_CSV]
 """
 
 from __future__ import annotations
@@ -141,13 +144,54 @@ def read_rows(path: str | Path) -> list[dict]:
     return rows
 
 
+PROTOCOL_FIELDS = ("seed", "tests", "vehicles", "control_hz")
+"""``stress.json`` config fields two runs must share for their rows to be compared (with the base
+disturbances and the shared axes' ladders)."""
+
+
+def _protocol(csv_path: Path) -> tuple[dict, dict]:
+    """A run's protocol (its config fields and base disturbances) and its ladders, from the
+    ``stress.json`` beside its ``stress.csv``."""
+    import json
+
+    meta_path = csv_path.parent / "stress.json"
+    if not meta_path.is_file():
+        raise ValueError(f"{meta_path} does not exist: --peers-from needs both runs' stress.json to check they were flown alike")
+    meta = json.loads(meta_path.read_text())
+    protocol = {k: meta.get("config", {}).get(k) for k in PROTOCOL_FIELDS}
+    protocol["base_disturbances"] = meta.get("base_disturbances")
+    return protocol, {axis: [float(x) for x in levels] for axis, levels in meta.get("ladders", {}).items()}
+
+
+def with_peers_from(rows: list[dict], path: Path, peers_path: Path, peers: tuple[str, ...] = PEERS,
+                    reference: str = REFERENCE) -> list[dict]:
+    """``rows`` (of the ``stress.csv`` at ``path``) with the peers' and the reference's rows taken
+    from the ``stress.csv`` at ``peers_path`` instead; ``ValueError`` (one line) where the two runs'
+    ``stress.json`` differ in their protocol or in a shared axis's ladder."""
+    (mine, my_ladders), (theirs, their_ladders) = _protocol(path), _protocol(peers_path)
+    for name in mine:
+        if mine[name] != theirs[name]:
+            raise ValueError(f"--peers-from {peers_path}: {name} = {theirs[name]!r} there but {mine[name]!r} in {path}; "
+                             "fly the peers with the same protocol")
+    for axis in sorted(set(my_ladders) & set(their_ladders)):
+        if my_ladders[axis] != their_ladders[axis]:
+            shown = [", ".join(f"{x:g}" for x in ladder[axis]) for ladder in (their_ladders, my_ladders)]
+            raise ValueError(f"--peers-from {peers_path}: the {axis} ladder is {shown[0]} there but {shown[1]} in {path}")
+    named = set(peers) | {reference}
+    return [r for r in rows if r["controller"] not in named] + [r for r in read_rows(peers_path) if r["controller"] in named]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m quadrl.eval.separation", description=__doc__.split("\n\n")[0])
     parser.add_argument("stress_csv", help="a stress.csv of `quadrl stress`")
     parser.add_argument("--controller", help="the controller to check (default: every flown one that is not a peer)")
+    parser.add_argument("--peers-from", metavar="PEERS_STRESS_CSV",
+                        help=f"take {', '.join(PEERS)} from this stress.csv (a run of the same seed, tests and ladders)")
     args = parser.parse_args(argv)
     try:
         rows = read_rows(args.stress_csv)
+        if args.peers_from is not None:
+            rows = with_peers_from(rows, Path(args.stress_csv), Path(args.peers_from))
         if args.controller is not None:
             result = separation(rows, args.controller)
             if result is None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from quadrl.envs.core import CoreConfig, Failure
 from quadrl.envs.gym_envs import QuadrotorVectorEnv
+from quadrl.envs.tasks import steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import check_history, input_width
 from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
@@ -104,6 +105,14 @@ class AdaptiveConfig:
     """Share of the parallel vehicles drawn from the ``agile`` set."""
     leg_s: float = 5.0
     """Length of each of the training course's three legs (s)."""
+    jump_m: float = 1.0
+    """Largest jump of the target at a new leg of the training course (m) [chosen: 1, as every run
+    before round 8 was trained; the payload course's legs 2 and 3 are 1.98 m, which the policy met
+    only as an error clipped to 1 m for the first metre]."""
+    first_target_m: float = 0.0
+    """Radius of the ball the training course's first target is drawn from (0: the origin) [chosen:
+    0, as every run before round 8 was trained]; with it and ``jump_m`` 2 a leg can be as long as the
+    payload course's."""
     max_load: float = 1.5
     """Largest mid-flight load, as a share of the empty mass (the stress ladder's 2.5 is beyond hover for most)."""
     min_thrust_to_weight: float = 1.3
@@ -125,6 +134,13 @@ class AdaptiveConfig:
     keeps the first policies flying, but 0.5 per 50 ms is 50 times the step penalty 1 cm from the
     target, so the critics' values are large beside the differences precision makes (measured,
     README "Adaptive controller": with the fade agile-payload went from 32-36% to 100%)."""
+    arrival_bonus: float = 0.0
+    """Reward per 50 ms while the vehicle is at its target as the payload course counts a waypoint
+    reached (:func:`quadrl.envs.tasks.steady_at_target`: within 0.15 m, steady) [chosen: 0, as
+    every run before round 8 was trained]. The paper's step penalty is linear in the error, so 0.1 m
+    costs 0.1 per 50 ms whether the vehicle is settling onto the target or still yawing round; the
+    course's clock stops only at the steady set, and this bonus pays for getting into it sooner
+    (README, round 8)."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
     integral: bool = False
@@ -148,8 +164,8 @@ class AdaptiveConfig:
     def __post_init__(self):
         check_history(self.history)
         for name, lo, hi in (("paper_hz", 1.0, 1000.0), ("agile_hz", 1.0, 1000.0), ("agile_share", 0.0, 1.0),
-                             ("leg_s", 0.5, 120.0), ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0),
-                             ("survival_bonus", 0.0, 10.0), ("curriculum", 0.0, 1.0)):
+                             ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0),
+                             ("survival_bonus", 0.0, 10.0), ("arrival_bonus", 0.0, 10.0), ("curriculum", 0.0, 1.0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
@@ -286,7 +302,8 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
 
     def __init__(self, num_envs: int, vehicles: str, control_hz: float, config: AdaptiveConfig, inertia_range: str):
         steps_per_leg = max(1, int(round(config.leg_s * control_hz)))
-        task = TrainingCourseTask(steps_per_leg, max_load=config.max_load)
+        task = TrainingCourseTask(steps_per_leg, max_load=config.max_load, jump_radius=config.jump_m,
+                                  first_target_radius=config.first_target_m)
         super().__init__(task, CoreConfig(control_hz, vehicles, dict(NEUTRAL_EFFECTS)), num_envs)
         self.adaptive = config
         self.inertia_range = inertia_range
@@ -295,6 +312,8 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         """The curriculum's place, in [0, 1]: how much of each effect's probability is drawn."""
         self.survival_bonus = config.survival_bonus
         """The survival bonus per 50 ms now (``AdaptiveConfig.survival_bonus_final`` fades it)."""
+        self.arrival_bonus = config.arrival_bonus
+        """The bonus per 50 ms at the target (``AdaptiveConfig.arrival_bonus``)."""
 
     def seed_randomizer(self, seed: int) -> None:
         self.randomizer = np.random.default_rng([int(seed), 0x72616E64])
@@ -327,11 +346,13 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = super().step(actions)
-        # The paper's step reward per 50 ms (DISCOUNT_PERIOD_S) plus the survival bonus; a crash
-        # stays -80. A vehicle reset at this step (reward 0) gets nothing.
+        # The paper's step reward per 50 ms (DISCOUNT_PERIOD_S) plus the survival bonus and, at the
+        # target, the arrival bonus; a crash stays -80. A vehicle reset at this step (reward 0)
+        # gets nothing. The target is the one after the step: a leg's new target pays nothing yet.
         flying = ~np.isin(self.core.failure, CRASH_CODES) & (self.core.steps > 0)
         scale = self.core.dt / DISCOUNT_PERIOD_S
-        reward = np.where(flying, (reward + self.survival_bonus) * scale, reward)
+        bonus = self.survival_bonus + (self.arrival_bonus * steady_at_target(self.core) if self.arrival_bonus else 0.0)
+        reward = np.where(flying, (reward + bonus) * scale, reward)
         return obs, reward, terminated, truncated, info
 
     @property
