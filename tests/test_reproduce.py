@@ -15,6 +15,7 @@ import pytest
 from quadrl.eval.stress import AXES
 
 from quadrl.cli import main
+from quadrl.controllers.learned import shipped_policy_path
 from quadrl.eval.protocol import EvaluationConfig, EvaluationResult
 from quadrl.report import tables
 from quadrl.report.experiments import (
@@ -313,7 +314,8 @@ def test_report_mends_what_a_researcher_asked_for(tiny_report):
     runs = report.split("## Training runs")[1].split("\n## ")[0]
     assert runs.count("| yes |") == 4  # one selected run per shipped learned controller, the adaptive one's included
     adaptive = [line for line in runs.splitlines() if line.startswith("| adaptive |")]
-    assert len(adaptive) == 1 and "| 3000" in adaptive[0]  # its one run, budgeted in transitions (3e6)
+    budget = json.loads(shipped_policy_path("adaptive").with_suffix(".json").read_text())["env_steps"]
+    assert len(adaptive) == 1 and f"| {budget} |" in adaptive[0]  # its one run, budgeted in transitions (the shipped file's)
     # Each learned controller's line says how it flies: its own file's integral constants and mirror.
     flown = {line.split("**")[1]: line for line in report.splitlines() if line.startswith("- **") and "position integral" in line}
     assert "K = 0.5 /s within 0.3 m, clipped at 0.3 m;" in flown["fully learned"] and "mirror" not in flown["fully learned"]
