@@ -76,7 +76,10 @@ class TrainingCourseTask:
     def spawn(self, u):
         # The schedule's uniforms wait here for on_reset, which the core calls next for the same vehicles.
         self._pending = u[:, 6:]
-        first = uniform_in_ball(u[:, 15:18], self.first_target_radius) if self.first_target_radius > 0.0 else 0.0
+        # The first target's three uniforms, where drawn, follow the class's own (the stream before them is unchanged);
+        # it lies within 1 m of the origin and the start within 1 m of it, so no start leaves the 2 m box.
+        extra = type(self).spawn_draws
+        first = uniform_in_ball(u[:, extra:extra + 3], self.first_target_radius) if self.first_target_radius > 0.0 else 0.0
         self._pending_first = first
         return first + uniform_in_ball(u[:, :3], self.START_RADIUS_M), spawn_attitude(u[:, 3:6])
 
