@@ -3,6 +3,7 @@
 import csv
 
 import numpy as np
+import pytest
 
 from quadrl import controllers
 from quadrl.cli import main
@@ -58,3 +59,31 @@ def test_the_actions_are_the_controllers_commands_and_old_files_read_without_the
     np.savez(tmp_path / "old.npz", **old)
     back = read_trajectories(tmp_path / "old.npz")
     assert len(back) == 2 and all(ACTION_KEY not in t for t in back)
+
+
+def test_the_course_legs_script_splits_each_flight_at_its_targets(tmp_path):
+    """``benchmarks/course_legs.py`` on a real course file: its split of each successful flight
+    gives the legs ``quadrl evaluate`` recorded in ``tests.csv``, which add up to the completion."""
+    import importlib.util
+    from pathlib import Path
+
+    out = tmp_path / "course"
+    assert main(["evaluate", "--controller", "fully-learned", "--task", "payload", "--successes", "3", "--max-tests", "6",
+                     "--trajectories", "--out", str(out), "--quiet"]) == 0
+    spec = importlib.util.spec_from_file_location("course_legs", Path(__file__).resolve().parents[1] / "benchmarks" / "course_legs.py")
+    legs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(legs)
+    with open(out / "tests.csv", newline="") as f:
+        recorded = {int(r["test"]): r for r in csv.DictReader(f) if r["success"] == "True"}
+    flights = [f for f in read_trajectories(out / "trajectories.npz") if f["success"]]
+    assert len(flights) == len(recorded) >= 3
+    for flight in flights:
+        split, row = legs.flight_legs(flight), recorded[int(flight["test"])]
+        assert [leg["leg"] for leg in split] == ["to_pickup", "to_drop", "to_return"]
+        for leg in split:
+            assert leg["reached_s"] == pytest.approx(float(row[f"{leg['leg']}_s"]), abs=1e-9)
+        assert sum(leg["reached_s"] for leg in split) == pytest.approx(float(row["completion_time"]), abs=1e-9)
+        assert all(leg["within_s"] <= leg["reached_s"] + flight["dt"] for leg in split)
+        assert split[1]["start_m"] > 1.5 and split[2]["start_m"] > 1.5  # P to D and back: 1.98 m apart
+    rows = legs.summary(str(out / "trajectories.npz"))
+    assert [sum(r["last_condition"].values()) for r in rows] == [len(flights)] * 3

@@ -199,7 +199,6 @@ def _finite_json(value):
     return value
 
 
-
 def layers_of(actor, input_size: int = OBS_SIZE) -> tuple[Dense, ...]:
     """The deterministic network of a :class:`quadrl.policy.actor.Actor` as :class:`Dense` layers:
     its body (Linear, ReLU, ...) then the mean head with ``tanh``; ``input_size``: 12, or the
