@@ -1,5 +1,5 @@
 """Where the payload course's time goes, leg by leg, from a ``trajectories.npz`` of ``quadrl
-evaluate --task payload --trajectories`` (the README's round 8).
+evaluate --task payload --trajectories`` (docs/adaptive.md, round 8).
 
 For each leg (spawn -> P, P -> D, D -> P), the mean over the successful flights of: the distance
 at its start, the time to first come within 0.15 m of its target, the time to the leg's end (the
