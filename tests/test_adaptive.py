@@ -95,7 +95,7 @@ def test_bad_ranges_get_one_line(ranges, message):
 
 @pytest.mark.parametrize("field, value", [("agile_share", 1.5), ("leg_s", 0.0), ("max_load", -0.1), ("paper_hz", 0.0),
                                           ("min_thrust_to_weight", float("inf")), ("jump_m", 2.5), ("first_target_m", -0.1),
-                                          ("arrival_bonus", -1.0)])
+                                          ("arrival_bonus", -1.0), ("rate_penalty", 10.5)])
 def test_bad_course_settings_get_one_line(field, value):
     with pytest.raises(ValueError, match=rf"adaptive config: {field} = .* must be a number in"):
         AdaptiveConfig(**{field: value})
@@ -703,6 +703,36 @@ def test_the_arrival_bonus_pays_at_the_target_as_the_payload_course_counts_it():
     np.testing.assert_array_equal(steady, steady_b)  # the bonus changes the reward, not the flight
     assert 0.2 < steady[flying].mean() < 0.95  # the pilot arrives during the leg: both cases occur
     np.testing.assert_allclose((paid - plain)[flying], (2.0 * 0.5 * steady)[flying], atol=1e-5)  # 25 ms / 50 ms
+
+
+def test_the_rate_penalty_charges_body_rates_only_near_the_target():
+    """With ``rate_penalty`` k a flying vehicle pays k x (body-rate RMS) per 50 ms more while within
+    0.15 m of its target and nothing elsewhere; the flights themselves are the same."""
+    from quadrl import controllers
+    from quadrl.envs.observation import BODY_RATES
+
+    quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
+    runs = []
+    for penalty in (0.0, 3.0):
+        env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, rate_penalty=penalty), "inertia_scale_paper")
+        obs, _ = env.reset(seed=4)
+        pilot = controllers.load("fully-learned", integral=False)
+        pilot.reset(16, env.core.dt)
+        targets = Targets(np.zeros((16, 3)), np.zeros(16), np.ones(16, bool))
+        rewards, charged, flying, states = [], [], [], []
+        for _ in range(190):  # inside the first leg: the target stays at the origin
+            fresh = env._needs_reset.copy()
+            obs, reward, _, _, _ = env.step(pilot.act(obs, targets))
+            targets = Targets(targets.position, targets.yaw, np.zeros(16, bool))
+            m = env.core.measurement
+            near = m.error_norm <= 0.15
+            charged.append(np.where(near, np.sqrt(np.mean(m.obs[:, BODY_RATES] ** 2, axis=1)), 0.0))
+            rewards.append(reward), flying.append(~fresh & (env.core.failure == 0)), states.append(m.obs.copy())
+        runs.append((np.array(rewards), np.array(charged), np.array(flying), np.array(states)))
+    (plain, charged, flying, states), (paid, _, _, states_k) = runs
+    np.testing.assert_array_equal(states, states_k)  # the penalty changes the reward, not the flight
+    assert 0.1 < (charged[flying] > 0).mean() < 0.95  # both near and far occur
+    np.testing.assert_allclose((paid - plain)[flying], (-3.0 * 0.5 * charged)[flying], atol=1e-5)  # 25 ms / 50 ms
 
 
 @pytest.mark.parametrize("value", [-0.1, 11.0, float("nan"), True, "1"])

@@ -18,7 +18,7 @@ import numpy as np
 
 from quadrl.envs.core import CoreConfig, Failure
 from quadrl.envs.gym_envs import QuadrotorVectorEnv
-from quadrl.envs.tasks import steady_at_target
+from quadrl.envs.tasks import near_target_rate_rms, steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import check_history, input_width
 from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
@@ -133,14 +133,20 @@ class AdaptiveConfig:
     from ``survival_bonus`` at the curriculum's end to this value at the budget's end: the bonus
     keeps the first policies flying, but 0.5 per 50 ms is 50 times the step penalty 1 cm from the
     target, so the critics' values are large beside the differences precision makes (measured,
-    README "Adaptive controller": with the fade agile-payload went from 32-36% to 100%)."""
+    docs/adaptive.md, round 4: with the fade agile-payload went from 32-36% to 100%)."""
     arrival_bonus: float = 0.0
     """Reward per 50 ms while the vehicle is at its target as the payload course counts a waypoint
     reached (:func:`quadrl.envs.tasks.steady_at_target`: within 0.15 m, steady) [chosen: 0, as
     every run before round 8 was trained]. The paper's step penalty is linear in the error, so 0.1 m
     costs 0.1 per 50 ms whether the vehicle is settling onto the target or still yawing round; the
     course's clock stops only at the steady set, and this bonus pays for getting into it sooner
-    (README, round 8)."""
+    (docs/adaptive.md, round 8)."""
+    rate_penalty: float = 0.0
+    """Weight of the body-rate RMS (rad/s) in the step penalty per 50 ms while the vehicle is within
+    0.15 m of its target (the payload course's reach radius) [chosen: 0, as every run before round 9
+    was trained]. The paper's penalty has no rate term, and the course's clock stops only once the
+    rate RMS is <= 0.15 rad/s, the last of its three conditions to hold on the first leg in 89 of 100
+    flights (docs/adaptive.md, round 8); outside the radius rates are what a fast leg needs, so they are free."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
     integral: bool = False
@@ -152,9 +158,9 @@ class AdaptiveConfig:
     """Count the lift a vehicle with a weak motor has with its roll and pitch torques balanced
     (the weak motor's opposite matched to it: ``2 + 2 f`` motors of lift, ``f`` the weak one's
     efficiency) in the ``min_thrust_to_weight`` check, instead of every other motor at its cap
-    (``3 + f``), which admits loads and caps that cannot be flown level (README, round 5). The yaw
+    (``3 + f``), which admits loads and caps that cannot be flown level (docs/adaptive.md, round 5). The yaw
     torque is left unbalanced, as a vehicle with a weak motor must let its yaw go. False [chosen:
-    as round 4 was trained; measured on in round 6 at two training seeds, which disagree: README]."""
+    as round 4 was trained; measured on in round 6 at two training seeds, which disagree: docs/adaptive.md]."""
     mirror: bool = False
     """Train on the half-turn mirror images as well (:mod:`quadrl.policy.symmetry`,
     :func:`mirror_half`): every minibatch has a random half of its transitions mirrored, the
@@ -165,7 +171,8 @@ class AdaptiveConfig:
         check_history(self.history)
         for name, lo, hi in (("paper_hz", 1.0, 1000.0), ("agile_hz", 1.0, 1000.0), ("agile_share", 0.0, 1.0),
                              ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0),
-                             ("survival_bonus", 0.0, 10.0), ("arrival_bonus", 0.0, 10.0), ("curriculum", 0.0, 1.0)):
+                             ("survival_bonus", 0.0, 10.0), ("arrival_bonus", 0.0, 10.0), ("rate_penalty", 0.0, 10.0),
+                             ("curriculum", 0.0, 1.0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
@@ -314,6 +321,8 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         """The survival bonus per 50 ms now (``AdaptiveConfig.survival_bonus_final`` fades it)."""
         self.arrival_bonus = config.arrival_bonus
         """The bonus per 50 ms at the target (``AdaptiveConfig.arrival_bonus``)."""
+        self.rate_penalty = config.rate_penalty
+        """The weight of the body-rate RMS near the target (``AdaptiveConfig.rate_penalty``)."""
 
     def seed_randomizer(self, seed: int) -> None:
         self.randomizer = np.random.default_rng([int(seed), 0x72616E64])
@@ -352,6 +361,8 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         flying = ~np.isin(self.core.failure, CRASH_CODES) & (self.core.steps > 0)
         scale = self.core.dt / DISCOUNT_PERIOD_S
         bonus = self.survival_bonus + (self.arrival_bonus * steady_at_target(self.core) if self.arrival_bonus else 0.0)
+        if self.rate_penalty:
+            bonus = bonus - self.rate_penalty * near_target_rate_rms(self.core)
         reward = np.where(flying, (reward + bonus) * scale, reward)
         return obs, reward, terminated, truncated, info
 
