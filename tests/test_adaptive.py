@@ -94,7 +94,7 @@ def test_bad_ranges_get_one_line(ranges, message):
 
 
 @pytest.mark.parametrize("field, value", [("agile_share", 1.5), ("leg_s", 0.0), ("max_load", -0.1), ("paper_hz", 0.0),
-                                          ("min_thrust_to_weight", float("inf")), ("jump_m", 2.5), ("first_target_m", -0.1),
+                                          ("min_thrust_to_weight", float("inf")), ("jump_m", 2.5), ("first_target_m", -0.1), ("start_m", 0.0),
                                           ("arrival_bonus", -1.0), ("rate_penalty", 10.5)])
 def test_bad_course_settings_get_one_line(field, value):
     with pytest.raises(ValueError, match=rf"adaptive config: {field} = .* must be a number in"):
@@ -168,6 +168,23 @@ def test_longer_legs_draw_the_first_target_and_jump_further_and_leave_the_defaul
     assert np.linalg.norm(long.targets, axis=2).max() <= 1.0 + 1e-12
     with pytest.raises(ValueError, match=r"first_target_radius = 1.5 must be a number in \[0, 1\]"):
         TrainingCourseTask(10, first_target_radius=1.5)
+
+
+def test_a_closer_start_starts_closer_and_leaves_the_rest_of_the_stream():
+    """``start_radius`` scales the start's draw around the first target; the targets, loads and
+    attitudes are the same draws as with the default 1 m."""
+    n = 512
+    near, far = (TrainingCourseTask(10, pickup_probability=1.0, drop_probability=1.0, start_radius=r) for r in (0.3, 1.0))
+    envs = []
+    for task in (near, far):
+        envs.append(QuadrotorVectorEnv(task, CoreConfig(40.0, "training"), n))
+        envs[-1].reset(seed=3)
+    np.testing.assert_array_equal(near.targets, far.targets)
+    np.testing.assert_array_equal(near.load_factor, far.load_factor)
+    np.testing.assert_allclose(envs[0].core.measurement.error_norm, 0.3 * envs[1].core.measurement.error_norm, rtol=1e-6, atol=1e-9)
+    assert envs[0].core.measurement.error_norm.max() <= 0.3 + 1e-9
+    with pytest.raises(ValueError, match=r"start_radius = 0 must be a number in \[0.05, 1\]"):
+        TrainingCourseTask(10, start_radius=0)
 
 
 def test_course_schedule_follows_the_seed():

@@ -3,8 +3,8 @@ vehicle's mass changing in flight (issue 13: "mid-flight mass changes inside tra
 the payload is the test, not the training").
 
 An episode of ``legs * steps_per_leg`` steps [chosen: 3 legs of 5 s]: the vehicle starts as in the
-waypoint task (uniform in the 1 m ball around the first target, at rest, the paper's start
-attitude; the first target the origin, or uniform in the ball of ``first_target_radius``), and at
+waypoint task (uniform in the 1 m ball around the first target, or the ball of ``start_radius``, at
+rest, the paper's start attitude; the first target the origin, or uniform in the ball of ``first_target_radius``), and at
 the start of each later leg the target jumps by up to ``jump_radius`` (1 m by default; uniform in
 that ball around the last target, kept within 1 m of the origin, where the payload course's
 waypoints lie). With probability
@@ -41,12 +41,14 @@ class TrainingCourseTask:
     LEGS = 3  # [chosen] as the payload course's three legs [paper 4.2]
 
     def __init__(self, steps_per_leg: int, max_load: float = 1.0, pickup_probability: float = 0.75,
-                 drop_probability: float = 0.5, jump_radius: float = JUMP_RADIUS_M, first_target_radius: float = 0.0):
+                 drop_probability: float = 0.5, jump_radius: float = JUMP_RADIUS_M, first_target_radius: float = 0.0,
+                 start_radius: float = START_RADIUS_M):
         if not isinstance(steps_per_leg, (int, np.integer)) or isinstance(steps_per_leg, bool) or steps_per_leg < 1:
             raise ValueError(f"steps_per_leg = {steps_per_leg!r} must be a whole number of control steps >= 1")
         for name, value, lo, hi in (("max_load", max_load, 0.0, 3.0), ("pickup_probability", pickup_probability, 0.0, 1.0),
                                     ("drop_probability", drop_probability, 0.0, 1.0), ("jump_radius", jump_radius, 0.1, 2.0),
-                                    ("first_target_radius", first_target_radius, 0.0, self.TARGET_RADIUS_M)):
+                                    ("first_target_radius", first_target_radius, 0.0, self.TARGET_RADIUS_M),
+                                    ("start_radius", start_radius, 0.05, self.START_RADIUS_M)):
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not lo <= value <= hi:
                 raise ValueError(f"{name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
         self.steps_per_leg = int(steps_per_leg)
@@ -55,6 +57,8 @@ class TrainingCourseTask:
         self.drop_probability = float(drop_probability)
         self.jump_radius = float(jump_radius)
         self.first_target_radius = float(first_target_radius)
+        self.start_radius = float(start_radius)
+        """Radius of the ball around the first target the vehicle starts in (1 m: the waypoint task's)."""
         if self.first_target_radius > 0.0:
             # Three more uniforms for the first target; without it the stream is the one before.
             self.spawn_draws = type(self).spawn_draws + 3
@@ -81,7 +85,7 @@ class TrainingCourseTask:
         extra = type(self).spawn_draws
         first = uniform_in_ball(u[:, extra:extra + 3], self.first_target_radius) if self.first_target_radius > 0.0 else 0.0
         self._pending_first = first
-        return first + uniform_in_ball(u[:, :3], self.START_RADIUS_M), spawn_attitude(u[:, 3:6])
+        return first + uniform_in_ball(u[:, :3], self.start_radius), spawn_attitude(u[:, 3:6])
 
     def on_reset(self, core: QuadrotorCore, index) -> None:
         u = self._pending

@@ -113,6 +113,12 @@ class AdaptiveConfig:
     """Radius of the ball the training course's first target is drawn from (0: the origin) [chosen:
     0, as every run before round 8 was trained]; with it and ``jump_m`` 2 a leg can be as long as the
     payload course's."""
+    start_m: float = 1.0
+    """Radius of the ball around the first target the training course starts in (m) [chosen: 1, the
+    waypoint task's start, as every run before round 9 was trained]. The payload course starts in
+    the 0.5 m cube around its first waypoint (0.24 m away on average, 0.43 at most) with the paper's
+    yaw error of up to 0.94 rad, so its first leg is a yaw to settle near the target (docs/adaptive.md,
+    round 9); from 1 m the yaw has settled before the vehicle arrives."""
     max_load: float = 1.5
     """Largest mid-flight load, as a share of the empty mass (the stress ladder's 2.5 is beyond hover for most)."""
     min_thrust_to_weight: float = 1.3
@@ -170,7 +176,7 @@ class AdaptiveConfig:
     def __post_init__(self):
         check_history(self.history)
         for name, lo, hi in (("paper_hz", 1.0, 1000.0), ("agile_hz", 1.0, 1000.0), ("agile_share", 0.0, 1.0),
-                             ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0),
+                             ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("start_m", 0.05, 1.0), ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0),
                              ("survival_bonus", 0.0, 10.0), ("arrival_bonus", 0.0, 10.0), ("rate_penalty", 0.0, 10.0),
                              ("curriculum", 0.0, 1.0)):
             value = getattr(self, name)
@@ -310,7 +316,7 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
     def __init__(self, num_envs: int, vehicles: str, control_hz: float, config: AdaptiveConfig, inertia_range: str):
         steps_per_leg = max(1, int(round(config.leg_s * control_hz)))
         task = TrainingCourseTask(steps_per_leg, max_load=config.max_load, jump_radius=config.jump_m,
-                                  first_target_radius=config.first_target_m)
+                                  first_target_radius=config.first_target_m, start_radius=config.start_m)
         super().__init__(task, CoreConfig(control_hz, vehicles, dict(NEUTRAL_EFFECTS)), num_envs)
         self.adaptive = config
         self.inertia_range = inertia_range
