@@ -5,9 +5,11 @@ For each leg (spawn -> P, P -> D, D -> P), the mean over the successful flights 
 at its start, the time to first come within 0.15 m of its target, the time to the leg's end (the
 waypoint reached: within 0.15 m and steady), the peak speed, and which of the three conditions of
 ``quadrl.envs.tasks.steady_at_target`` was the last to hold (the last one still false in the step
-before the leg ended). The trajectory file keeps positions and Euler angles, not body rates: the
-rates here are the Euler angles' rates, which equal the body rates near level flight (the steady
-set is within 0.26 rad of level), so the "rates" count is an approximation.
+before the leg ended); and the time to first hold the angles, the time spent near and level but
+still turning (the rates alone keeping the waypoint), and the mean rates then. The trajectory
+file keeps positions and Euler angles, not body rates: the rates here are the Euler angles'
+rates, which equal the body rates near level flight (the steady set is within 0.26 rad of level),
+so the "rates" figures are an approximation.
 
     .venv/bin/python benchmarks/course_legs.py TRAJECTORIES.npz [TRAJECTORIES.npz ...]
 """
@@ -48,9 +50,15 @@ def flight_legs(flight: dict) -> list[dict]:
         # next leg's first row): a vehicle first within 0.15 m at that very step is within at the reach.
         inside = np.flatnonzero(d[:-1] <= task.REACH_RADIUS_M)
         speed = np.linalg.norm(np.diff(flight["position"][begin:end + 1], axis=0), axis=1) / dt
+        level = np.flatnonzero(holds["angles"][:-1])
+        # Steps at which the vehicle is near and level but still turning: what the rates cost the leg.
+        waiting = np.flatnonzero((holds["distance"] & holds["angles"] & ~holds["rates"])[:-1])
         legs.append({"leg": name, "start_m": float(d[0]), "within_s": float(inside[0] * dt) if inside.size else (end - begin) * dt,
                      "reached_s": (end - begin) * dt, "peak_speed_m_s": float(speed.max()) if speed.size else 0.0,
-                     "last_condition": max(last_false, key=last_false.get)})
+                     "last_condition": max(last_false, key=last_false.get),
+                     "level_s": float(level[0] * dt) if level.size else (end - begin) * dt,
+                     "waiting_on_rates_s": float(waiting.size * dt),
+                     "rates_while_waiting": np.abs(rates[begin + waiting]).mean(axis=0) if waiting.size else None})
     return legs
 
 
@@ -63,8 +71,10 @@ def summary(path: str) -> list[dict]:
     for k, name in enumerate(LEGS):
         legs = [f[k] for f in flights]
         row = {"leg": name, "flights": len(legs)}
-        for field in ("start_m", "within_s", "reached_s", "peak_speed_m_s"):
+        for field in ("start_m", "within_s", "reached_s", "peak_speed_m_s", "level_s", "waiting_on_rates_s"):
             row[field] = float(np.mean([leg[field] for leg in legs]))
+        waited = [leg["rates_while_waiting"] for leg in legs if leg["rates_while_waiting"] is not None]
+        row["rates_while_waiting"] = np.mean(waited, axis=0) if waited else None
         row["last_condition"] = {c: sum(leg["last_condition"] == c for leg in legs) for c in CONDITIONS}
         out.append(row)
     return out
@@ -80,6 +90,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {r['leg']:10s} start {r['start_m']:.2f} m, within 0.15 m at {r['within_s']:.2f} s, reached at "
                   f"{r['reached_s']:.2f} s, peak speed {r['peak_speed_m_s']:.2f} m/s; last to hold: "
                   + ", ".join(f"{c} {n}" for c, n in r["last_condition"].items()))
+            waited = r["rates_while_waiting"]
+            print(f"  {'':10s} level (angles held) at {r['level_s']:.2f} s; near and level but turning for {r['waiting_on_rates_s']:.2f} s"
+                  + ("" if waited is None else ", |roll, pitch, yaw rate| then " + " / ".join(f"{x:.2f}" for x in waited) + " rad/s"))
     return 0
 
 

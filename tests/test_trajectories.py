@@ -85,5 +85,7 @@ def test_the_course_legs_script_splits_each_flight_at_its_targets(tmp_path):
         assert sum(leg["reached_s"] for leg in split) == pytest.approx(float(row["completion_time"]), abs=1e-9)
         assert all(leg["within_s"] <= leg["reached_s"] + flight["dt"] for leg in split)
         assert split[1]["start_m"] > 1.5 and split[2]["start_m"] > 1.5  # P to D and back: 1.98 m apart
+        for leg in split:  # the time spent turning near and level is part of the leg, after the angles first hold
+            assert 0.0 <= leg["waiting_on_rates_s"] <= leg["reached_s"] - leg["level_s"] + 1e-9
     rows = legs.summary(str(out / "trajectories.npz"))
     assert [sum(r["last_condition"].values()) for r in rows] == [len(flights)] * 3
