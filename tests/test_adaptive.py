@@ -8,6 +8,8 @@ import torch
 from quadrl.controllers.base import Targets
 from quadrl.envs.core import CoreConfig
 from quadrl.envs.gym_envs import QuadrotorVectorEnv
+from quadrl.envs.observation import BODY_RATES, EULER_ERROR
+from quadrl.envs.tasks import steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import HistoryWindow, input_width
 from quadrl.policy.inputs import ActorInputs
@@ -690,66 +692,55 @@ def test_the_privileged_mirror_is_the_mirrored_flights_truth(vehicles, hz):
     assert truth[0][12 + faulty] == pytest.approx(0.6) and truth[1][12 + ACTION_SOURCE[faulty]] == pytest.approx(0.6)
 
 
+def _first_leg_flights(seed: int, **config):
+    """The fully learned pilot on 16 quiet training-course vehicles (every effect off) for 190 steps
+    at 40 Hz, inside the first 5 s leg (the target stays at the origin): per step the rewards, which
+    vehicles were flying, and the true measurement's observation and target distance."""
+    from quadrl import controllers
+
+    quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
+    env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, **config), "inertia_scale_paper")
+    obs, _ = env.reset(seed=seed)
+    pilot = controllers.load("fully-learned", integral=False)
+    pilot.reset(16, env.core.dt)
+    targets = Targets(np.zeros((16, 3)), np.zeros(16), np.ones(16, bool))
+    rows = {"reward": [], "flying": [], "obs": [], "distance": [], "steady": []}
+    for _ in range(190):
+        fresh = env._needs_reset.copy()
+        obs, reward, _, _, _ = env.step(pilot.act(obs, targets))
+        targets = Targets(targets.position, targets.yaw, np.zeros(16, bool))
+        m = env.core.measurement
+        for key, value in (("reward", reward), ("flying", ~fresh & (env.core.failure == 0)), ("obs", m.obs.copy()),
+                           ("distance", m.error_norm.copy()), ("steady", steady_at_target(env.core))):
+            rows[key].append(value)
+    return {k: np.array(v) for k, v in rows.items()}
+
+
+def _rms(obs, columns):
+    return np.sqrt(np.mean(obs[..., columns] ** 2, axis=-1))
+
+
 def test_the_arrival_bonus_pays_at_the_target_as_the_payload_course_counts_it():
     """With ``arrival_bonus`` b a flying vehicle earns b per 50 ms more exactly at the steps the
     payload course would count its waypoint reached; the flights themselves are the same."""
-    from quadrl import controllers
-    from quadrl.envs.observation import BODY_RATES, EULER_ERROR
-    from quadrl.envs.tasks import steady_at_target
-
-    quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
-    runs = []
-    for bonus in (0.0, 2.0):
-        env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, arrival_bonus=bonus), "inertia_scale_paper")
-        obs, _ = env.reset(seed=3)
-        pilot = controllers.load("fully-learned", integral=False)
-        pilot.reset(16, env.core.dt)
-        targets = Targets(np.zeros((16, 3)), np.zeros(16), np.ones(16, bool))
-        rewards, steady, flying = [], [], []
-        for _ in range(190):  # inside the first 5 s leg at 40 Hz: the target stays at the origin
-            fresh = env._needs_reset.copy()
-            obs, reward, _, _, _ = env.step(pilot.act(obs, targets))
-            targets = Targets(targets.position, targets.yaw, np.zeros(16, bool))
-            m = env.core.measurement
-            by_hand = ((m.error_norm <= 0.15) & (np.sqrt(np.mean(m.obs[:, EULER_ERROR] ** 2, axis=1)) <= 0.15)
-                       & (np.sqrt(np.mean(m.obs[:, BODY_RATES] ** 2, axis=1)) <= 0.15))
-            np.testing.assert_array_equal(steady_at_target(env.core), by_hand)
-            rewards.append(reward), steady.append(by_hand), flying.append(~fresh & (env.core.failure == 0))
-        runs.append((np.array(rewards), np.array(steady), np.array(flying)))
-    (plain, steady, flying), (paid, steady_b, _) = runs
-    np.testing.assert_array_equal(steady, steady_b)  # the bonus changes the reward, not the flight
-    assert 0.2 < steady[flying].mean() < 0.95  # the pilot arrives during the leg: both cases occur
-    np.testing.assert_allclose((paid - plain)[flying], (2.0 * 0.5 * steady)[flying], atol=1e-5)  # 25 ms / 50 ms
+    plain, paid = _first_leg_flights(3), _first_leg_flights(3, arrival_bonus=2.0)
+    by_hand = (plain["distance"] <= 0.15) & (_rms(plain["obs"], EULER_ERROR) <= 0.15) & (_rms(plain["obs"], BODY_RATES) <= 0.15)
+    np.testing.assert_array_equal(plain["steady"], by_hand)
+    np.testing.assert_array_equal(plain["obs"], paid["obs"])  # the bonus changes the reward, not the flight
+    flying = plain["flying"]
+    assert 0.2 < by_hand[flying].mean() < 0.95  # the pilot arrives during the leg: both cases occur
+    np.testing.assert_allclose((paid["reward"] - plain["reward"])[flying], (2.0 * 0.5 * by_hand)[flying], atol=1e-5)  # 25 ms / 50 ms
 
 
 def test_the_rate_penalty_charges_body_rates_only_near_the_target():
     """With ``rate_penalty`` k a flying vehicle pays k x (body-rate RMS) per 50 ms more while within
     0.15 m of its target and nothing elsewhere; the flights themselves are the same."""
-    from quadrl import controllers
-    from quadrl.envs.observation import BODY_RATES
-
-    quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
-    runs = []
-    for penalty in (0.0, 3.0):
-        env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, rate_penalty=penalty), "inertia_scale_paper")
-        obs, _ = env.reset(seed=4)
-        pilot = controllers.load("fully-learned", integral=False)
-        pilot.reset(16, env.core.dt)
-        targets = Targets(np.zeros((16, 3)), np.zeros(16), np.ones(16, bool))
-        rewards, charged, flying, states = [], [], [], []
-        for _ in range(190):  # inside the first leg: the target stays at the origin
-            fresh = env._needs_reset.copy()
-            obs, reward, _, _, _ = env.step(pilot.act(obs, targets))
-            targets = Targets(targets.position, targets.yaw, np.zeros(16, bool))
-            m = env.core.measurement
-            near = m.error_norm <= 0.15
-            charged.append(np.where(near, np.sqrt(np.mean(m.obs[:, BODY_RATES] ** 2, axis=1)), 0.0))
-            rewards.append(reward), flying.append(~fresh & (env.core.failure == 0)), states.append(m.obs.copy())
-        runs.append((np.array(rewards), np.array(charged), np.array(flying), np.array(states)))
-    (plain, charged, flying, states), (paid, _, _, states_k) = runs
-    np.testing.assert_array_equal(states, states_k)  # the penalty changes the reward, not the flight
-    assert 0.1 < (charged[flying] > 0).mean() < 0.95  # both near and far occur
-    np.testing.assert_allclose((paid - plain)[flying], (-3.0 * 0.5 * charged)[flying], atol=1e-5)  # 25 ms / 50 ms
+    plain, charged = _first_leg_flights(4), _first_leg_flights(4, rate_penalty=3.0)
+    by_hand = np.where(plain["distance"] <= 0.15, _rms(plain["obs"], BODY_RATES), 0.0)
+    np.testing.assert_array_equal(plain["obs"], charged["obs"])  # the penalty changes the reward, not the flight
+    flying = plain["flying"]
+    assert 0.1 < (by_hand[flying] > 0).mean() < 0.95  # both near and far occur
+    np.testing.assert_allclose((charged["reward"] - plain["reward"])[flying], (-3.0 * 0.5 * by_hand)[flying], atol=1e-5)
 
 
 @pytest.mark.parametrize("value", [-0.1, 11.0, float("nan"), True, "1"])
