@@ -118,7 +118,8 @@ class AdaptiveConfig:
     waypoint task's start, as every run before round 9 was trained]. The payload course starts in
     the 0.5 m cube around its first waypoint (0.24 m away on average, 0.43 at most) with the paper's
     yaw error of up to 0.94 rad, so its first leg is a yaw to settle near the target (docs/adaptive.md,
-    round 9); from 1 m the yaw has settled before the vehicle arrives."""
+    round 9); from 1 m the yaw has settled before the vehicle arrives. Fine-tuned with 0.5 at two
+    training seeds it left the first leg as it was (round 9)."""
     max_load: float = 1.5
     """Largest mid-flight load, as a share of the empty mass (the stress ladder's 2.5 is beyond hover for most)."""
     min_thrust_to_weight: float = 1.3
@@ -152,7 +153,8 @@ class AdaptiveConfig:
     0.15 m of its target (the payload course's reach radius) [chosen: 0, as every run before round 9
     was trained]. The paper's penalty has no rate term, and the course's clock stops only once the
     rate RMS is <= 0.15 rad/s, the last of its three conditions to hold on the first leg in 89 of 100
-    flights (docs/adaptive.md, round 8); outside the radius rates are what a fast leg needs, so they are free."""
+    flights (docs/adaptive.md, round 8); outside the radius rates are what a fast leg needs, so they are free.
+    Fine-tuned with 1 at two training seeds, the seeds moved the course opposite ways (round 9)."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
     integral: bool = False
