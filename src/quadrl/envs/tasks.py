@@ -98,25 +98,27 @@ class Phase(enum.IntEnum):
         return self.name.lower()
 
 
+def body_rate_rms(core: QuadrotorCore) -> np.ndarray:
+    """``(N,)`` the RMS of each vehicle's body rates (rad/s) on the true state (no sensor noise)."""
+    return np.sqrt(np.mean(core.measurement.obs[:, BODY_RATES] ** 2, axis=1))
+
+
 def near_target_rate_rms(core: QuadrotorCore) -> np.ndarray:
-    """``(N,)`` the RMS of each vehicle's body rates (rad/s, true state) where it is within the
-    payload course's reach radius (0.15 m) of its target, 0 elsewhere: what the training course's
-    rate penalty charges (:attr:`quadrl.rl.adaptive.AdaptiveConfig.rate_penalty`)."""
-    rate_rms = np.sqrt(np.mean(core.measurement.obs[:, BODY_RATES] ** 2, axis=1))
-    return np.where(core.measurement.error_norm <= PayloadCourseTask.REACH_RADIUS_M, rate_rms, 0.0)
+    """``(N,)`` :func:`body_rate_rms` where the vehicle is within the payload course's reach radius
+    (0.15 m) of its target, 0 elsewhere: what the training course's rate penalty charges
+    (:attr:`quadrl.rl.adaptive.AdaptiveConfig.rate_penalty`)."""
+    return np.where(core.measurement.error_norm <= PayloadCourseTask.REACH_RADIUS_M, body_rate_rms(core), 0.0)
 
 
 def steady_at_target(core: QuadrotorCore) -> np.ndarray:
     """``(N,)`` bool: each vehicle at its target as the payload course counts a waypoint reached
     [paper 4.2]: within 0.15 m of it, the RMS of roll, pitch and yaw error <= 0.15 rad and the RMS of
     the body rates <= 0.15 rad/s, on the true state (no sensor noise)."""
-    obs = core.measurement.obs
-    angle_rms = np.sqrt(np.mean(obs[:, EULER_ERROR] ** 2, axis=1))
-    rate_rms = np.sqrt(np.mean(obs[:, BODY_RATES] ** 2, axis=1))
+    angle_rms = np.sqrt(np.mean(core.measurement.obs[:, EULER_ERROR] ** 2, axis=1))
     return (
         (core.measurement.error_norm <= PayloadCourseTask.REACH_RADIUS_M)
         & (angle_rms <= PayloadCourseTask.STEADY_ANGLE_RMS_RAD)
-        & (rate_rms <= PayloadCourseTask.STEADY_RATE_RMS_RAD_S)
+        & (body_rate_rms(core) <= PayloadCourseTask.STEADY_RATE_RMS_RAD_S)
     )
 
 

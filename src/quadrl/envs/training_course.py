@@ -4,13 +4,13 @@ the payload is the test, not the training").
 
 An episode of ``legs * steps_per_leg`` steps [chosen: 3 legs of 5 s]: the vehicle starts as in the
 waypoint task (uniform in the 1 m ball around the first target, or the ball of ``start_radius``, at
-rest, the paper's start attitude; the first target the origin, or uniform in the ball of ``first_target_radius``), and at
-the start of each later leg the target jumps by up to ``jump_radius`` (1 m by default; uniform in
-that ball around the last target, kept within 1 m of the origin, where the payload course's
-waypoints lie). With probability
-``pickup_probability`` the second leg starts by taking on a load, the mass multiplied by a factor
-uniform in ``[1, 1 + max_load]`` and the hub grown by 0.1 m as the payload course's pick-up; with
-probability ``drop_probability`` the third leg starts by dropping it again. As on the payload
+rest, the paper's start attitude; the first target the origin, or uniform in the ball of
+``first_target_radius``), and at the start of each later leg the target jumps by up to
+``jump_radius`` (1 m by default; uniform in that ball around the last target, kept within 1 m of
+the origin, where the payload course's waypoints lie). With probability ``pickup_probability``
+the second leg starts by taking on a load, the mass multiplied by a factor uniform in
+``[1, 1 + max_load]`` and the hub grown by 0.1 m as the payload course's pick-up; with probability
+``drop_probability`` the third leg starts by dropping it again. As on the payload
 course the controller sees the target error clipped to 1 m. Running out of time ends the episode
 as planned (not a failure); leaving the box or tilting past 90 degrees fails it (the core).
 
@@ -80,8 +80,9 @@ class TrainingCourseTask:
     def spawn(self, u):
         # The schedule's uniforms wait here for on_reset, which the core calls next for the same vehicles.
         self._pending = u[:, 6:]
-        # The first target's three uniforms, where drawn, follow the class's own (the stream before them is unchanged);
-        # it lies within 1 m of the origin and the start within 1 m of it, so no start leaves the 2 m box.
+        # The first target's three uniforms, where drawn, follow the class's own (the stream before
+        # them is unchanged); it lies within 1 m of the origin and the start within 1 m of it, so no
+        # start leaves the 2 m box.
         extra = type(self).spawn_draws
         first = uniform_in_ball(u[:, extra:extra + 3], self.first_target_radius) if self.first_target_radius > 0.0 else 0.0
         self._pending_first = first

@@ -178,9 +178,9 @@ class AdaptiveConfig:
     def __post_init__(self):
         check_history(self.history)
         for name, lo, hi in (("paper_hz", 1.0, 1000.0), ("agile_hz", 1.0, 1000.0), ("agile_share", 0.0, 1.0),
-                             ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("start_m", 0.05, 1.0), ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0),
-                             ("survival_bonus", 0.0, 10.0), ("arrival_bonus", 0.0, 10.0), ("rate_penalty", 0.0, 10.0),
-                             ("curriculum", 0.0, 1.0)):
+                             ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("start_m", 0.05, 1.0),
+                             ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0), ("survival_bonus", 0.0, 10.0),
+                             ("arrival_bonus", 0.0, 10.0), ("rate_penalty", 0.0, 10.0), ("curriculum", 0.0, 1.0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
@@ -364,8 +364,9 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
     def step(self, actions):
         obs, reward, terminated, truncated, info = super().step(actions)
         # The paper's step reward per 50 ms (DISCOUNT_PERIOD_S) plus the survival bonus and, at the
-        # target, the arrival bonus; a crash stays -80. A vehicle reset at this step (reward 0)
-        # gets nothing. The target is the one after the step: a leg's new target pays nothing yet.
+        # target, the arrival bonus less the rate penalty; a crash stays -80. A vehicle reset at this
+        # step (reward 0) gets nothing. The target is the one after the step: a leg's new target
+        # pays and charges nothing yet.
         flying = ~np.isin(self.core.failure, CRASH_CODES) & (self.core.steps > 0)
         scale = self.core.dt / DISCOUNT_PERIOD_S
         bonus = self.survival_bonus + (self.arrival_bonus * steady_at_target(self.core) if self.arrival_bonus else 0.0)
