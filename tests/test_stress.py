@@ -177,3 +177,45 @@ def test_ray_backend_gives_the_local_result(small_run, tmp_path):
                  "--levels", "rpm_max=10646,4000", "--tests", "6", "--out", str(tmp_path), "--quiet", "--backend", "ray"])
     assert code == 0
     assert _read(tmp_path / "stress.csv") == _read(small_run / "stress.csv")
+
+
+def _ladder_rows(best_per_axis: dict) -> list[dict]:
+    # Two controllers per level: the best is the larger rate, nan (every test infeasible) left out.
+    return [{"controller": c, "axis": axis, "level": level, "success_rate": rate if c == "a" else rate / 2}
+            for axis, ladder in best_per_axis.items() for c in ("a", "b") for level, rate in ladder]
+
+
+def test_ladder_ends_finds_ladders_that_stop_early_or_run_on():
+    from quadrl.eval.stress import ladder_ends, ladder_notes
+
+    rows = _ladder_rows({"ends": [(0, 0.9), (1, 0.6), (2, 0.3)], "early": [(0, 0.9), (1, 0.55)],
+                         "past": [(0, 0.9), (1, 0.4), (2, 0.0), (3, 0.0)], "infeasible": [(0, 0.9), (1, float("nan")), (2, 0.1)]})
+    ends = ladder_ends(rows)
+    assert ends["ends"] == {"best": [0.9, 0.6, 0.3], "first_below_50": 2, "levels_past": 0}
+    assert ends["early"]["first_below_50"] is None and ends["early"]["levels_past"] == 0
+    assert ends["past"]["first_below_50"] == 1 and ends["past"]["levels_past"] == 2
+    assert ends["infeasible"]["first_below_50"] == 2 and ends["infeasible"]["best"][1] != ends["infeasible"]["best"][1]
+    notes = ladder_notes(ends)
+    assert len(notes) == 2
+    assert notes[0].startswith("ladder early: the best controller is still at 55% at its last level")
+    assert notes[1].startswith("ladder past: the best controller falls below 50% at 1 and the ladder goes 2 level(s) further")
+
+
+def test_the_built_in_ladders_end_where_spec_10_puts_their_end():
+    """SPEC 10: each ladder goes on until the best shipped controller is below 50%. Held against the
+    README's run (``quadrl stress``, seed 0, every shipped controller, 200 tests, kept in docs/results):
+    a controller shipped or re-shipped that moves an end fails here until the ladder follows."""
+    from pathlib import Path
+
+    from quadrl.eval.stress import ladder_ends
+
+    kept = _read(Path(__file__).resolve().parent.parent / "docs" / "results" / "stress" / "stress.csv")
+    for row in kept:
+        row["level"] = float(row["level"])
+    ends = ladder_ends(kept)
+    assert {a: [float(v) for v in AXES[a].levels] for a in AXES} == \
+           {a: list(dict.fromkeys(r["level"] for r in kept if r["axis"] == a)) for a in AXES}, \
+           "docs/results/stress is not a run of the built-in ladders: run `quadrl stress` and `python -m quadrl.report.readme update`"
+    assert {r["tests"] for r in kept} == {"200"}
+    for axis, end in ends.items():
+        assert end["first_below_50"] is not None and end["levels_past"] == 0, (axis, end)

@@ -55,31 +55,37 @@ class Axis:
 AXES: dict[str, Axis] = {
     a.name: a
     for a in (
-        Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5), "fraction of the empty mass",
+        Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5), "fraction of the empty mass",
              "payload picked up (paper 0.3)", lambda v: {"payload": v}),
         Axis("noise", (0.05, 0.075, 0.1, 0.15, 0.2, 0.3), "std of every observation component",
              "sensor noise (paper 0.05)", lambda v: {"noise": v}),
-        Axis("motor_delay", (0.5, 0.7, 0.8, 0.85, 0.9, 0.95), "filter memory at 40 Hz",
+        Axis("motor_delay", (0.5, 0.7, 0.8, 0.85, 0.9), "filter memory at 40 Hz",
              "motor delay (paper 0.5)", lambda v: {"motor_delay": v}),
-        Axis("latency", (0, 1, 2, 3, 4), "control steps", "action latency (paper 0)",
+        Axis("latency", (0, 1, 2, 3, 4, 5), "control steps", "action latency (paper 0)",
              lambda v: {"latency": v}, integer=True),
-        Axis("wind", (0.0, 0.05, 0.1, 0.15, 0.2, 0.25), "fraction of the weight",
+        Axis("wind", (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3), "fraction of the weight",
              "steady horizontal wind, direction drawn per test", lambda v: {"wind": {"strength": v}}),
-        Axis("gust", (0.0, 0.05, 0.1, 0.15, 0.2, 0.3), "std, fraction of the weight",
+        Axis("gust", (0.0, 0.05, 0.1, 0.15), "std, fraction of the weight",
              "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),
         Axis("motor_fault", (1.0, 0.8, 0.6, 0.5, 0.4, 0.3), "efficiency of one motor",
              "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}),
-        Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6000.0, 5500.0), "RPM",
+        Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6000.0, 5500.0, 5000.0), "RPM",
              "motor speed cap (paper model 10646)", lambda v: {"rpm_max": v}),
         Axis("inertia_scale", (1.0, 0.5, 0.2, 0.1, 0.05, 0.02), "factor on every inertia term",
              "inertia scaled toward agile vehicles (paper 1)", lambda v: {"inertia_scale": v}),
     )
 }
 """Every stress axis by name, in the order of the figure's panels. The ladders [chosen] start at
-the paper's condition and were set from a 40-test run of every shipped controller so that each
-goes on past the level where the best of them falls below 50%, with its steps where they part.
-The wind ladder was moved up (0.025-0.15 to 0.05-0.25 of the weight) once the learned controllers
-flew with their position integral: the fixed-vehicle policy then held 68% at 0.15 (200 tests)."""
+the paper's condition and, as SPEC 10 asks, go on until the best shipped controller falls below 50%
+and stop there (:func:`ladder_ends` checks it; ``tests/test_stress.py`` holds the README's run at
+seed 0 to it), with their steps where the controllers part. First set from a 40-test run of every
+shipped controller; the wind ladder was moved up (0.025-0.15 to 0.05-0.25 of the weight) once the
+learned controllers flew with their position integral (the fixed-vehicle policy then held 68% at
+0.15, 200 tests). Once the adaptive controller shipped, five ladders no longer ended where the rule
+puts their end (200 tests at seed 0): payload, latency, wind and rpm_max ended with it still at
+64, 53, 70 and 51%, so they go on to 3.5 (47%), 5 steps (1.5%), 0.3 (17%) and 5000 RPM (25%);
+motor_delay went one level past the first below 50% (0.9, where every controller fails) and gust
+two (0.15, the cascade 34%), so 0.95 and 0.2, 0.3 (every controller at 0-4.5%) are gone."""
 
 DEFAULT_TESTS = 200
 """Tests per controller, axis and level [SPEC 10: N tests, default 200]."""
@@ -423,6 +429,42 @@ def thresholds(rows: list[dict]) -> dict:
     return out
 
 
+LADDER_END = 0.5
+"""SPEC 10: an axis' ladder goes on until the best shipped controller is below this success rate."""
+
+
+def ladder_ends(rows: list[dict]) -> dict:
+    """Each axis' ladder against SPEC 10's rule (it goes on until the best controller flown falls
+    below 50%, and ends there): the best success rate at every level (nan where every test was
+    infeasible), the first level where it is below 50% (None: it never is) and how many levels of
+    the ladder follow that one (0 where the ladder ends as the rule asks)."""
+    rates: dict[str, dict] = {}
+    for row in rows:  # in ladder order: every job's rows follow its levels
+        rates.setdefault(row["axis"], {}).setdefault(row["level"], []).append(float(row["success_rate"]))
+    out = {}
+    for axis, levels in rates.items():
+        order = list(levels)
+        best = [max((r for r in levels[level] if r == r), default=float("nan")) for level in order]
+        below = next((i for i, rate in enumerate(best) if rate < LADDER_END), None)
+        out[axis] = {"best": best,
+                     "first_below_50": None if below is None else order[below],
+                     "levels_past": 0 if below is None else len(order) - 1 - below}
+    return out
+
+
+def ladder_notes(ends: dict) -> list[str]:
+    """One line per ladder that :func:`ladder_ends` finds off SPEC 10's rule, saying which way."""
+    lines = []
+    for axis, end in ends.items():
+        if end["first_below_50"] is None:
+            lines.append(f"ladder {axis}: the best controller is still at {end['best'][-1]:.0%} at its last level; "
+                         f"SPEC 10 has a ladder go on until the best falls below 50% (try --levels {axis}=...)")
+        elif end["levels_past"]:
+            lines.append(f"ladder {axis}: the best controller falls below 50% at {float(end['first_below_50']):g} and the ladder "
+                         f"goes {end['levels_past']} level(s) further; SPEC 10 has it end there")
+    return lines
+
+
 _progress_queue = None
 
 
@@ -566,7 +608,8 @@ def stress(config: StressConfig, out: str | Path, *, backend: str = "local", wor
         "command": command, "commit": git_commit(), "config": {**asdict(config), "controllers": list(config.names())},
         "ladders": {a: list(config.ladder(a)) for a in config.axes},
         "axes": {a: {"unit": AXES[a].unit, "description": AXES[a].description} for a in config.axes},
-        "base_disturbances": PAPER_DISTURBANCES, "thresholds": thresholds(rows), "separation": separations(rows),
+        "base_disturbances": PAPER_DISTURBANCES, "thresholds": thresholds(rows), "ladder_ends": ladder_ends(rows),
+        "separation": separations(rows),
         "wall_time_s": time.perf_counter() - started, "backend": backend,
     }
     write_json(out / "stress.json", meta)
@@ -577,4 +620,5 @@ def stress(config: StressConfig, out: str | Path, *, backend: str = "local", wor
     return meta
 
 
-__all__ = ["AXES", "EFFECTS", "GAINS_CONTROLLERS", "POLICY_CONTROLLERS", "StressConfig", "load_controller", "parse_levels", "stress", "wilson"]
+__all__ = ["AXES", "EFFECTS", "GAINS_CONTROLLERS", "POLICY_CONTROLLERS", "StressConfig", "ladder_ends", "ladder_notes", "load_controller",
+           "parse_levels", "stress", "wilson"]
