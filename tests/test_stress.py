@@ -37,6 +37,8 @@ def test_writes_csv_json_and_png(small_run):
     assert meta["ladders"] == {"latency": [0, 3], "rpm_max": [10646.0, 4000.0]}
     assert meta["command"].startswith("quadrl stress") and meta["wall_time_s"] > 0 and meta["commit"]
     assert set(meta["thresholds"]) == {"pose-pid", "hover"}
+    assert set(meta["ladder_ends"]) == {"latency", "rpm_max"}
+    assert meta["ladder_notes"] == []  # two named controllers on given ladders: not the run that sets the built-in ones
     assert (small_run / "stress.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -207,7 +209,7 @@ def test_the_built_in_ladders_end_where_spec_10_puts_their_end():
     a controller shipped or re-shipped that moves an end fails here until the ladder follows."""
     from pathlib import Path
 
-    from quadrl.eval.stress import ladder_ends
+    from quadrl.eval.stress import DEFAULT_TESTS, ladder_ends
 
     kept = _read(Path(__file__).resolve().parent.parent / "docs" / "results" / "stress" / "stress.csv")
     for row in kept:
@@ -216,6 +218,13 @@ def test_the_built_in_ladders_end_where_spec_10_puts_their_end():
     assert {a: [float(v) for v in AXES[a].levels] for a in AXES} == \
            {a: list(dict.fromkeys(r["level"] for r in kept if r["axis"] == a)) for a in AXES}, \
            "docs/results/stress is not a run of the built-in ladders: run `quadrl stress` and `python -m quadrl.report.readme update`"
-    assert {r["tests"] for r in kept} == {"200"}
+    assert {r["tests"] for r in kept} == {str(DEFAULT_TESTS)}
     for axis, end in ends.items():
         assert end["first_below_50"] is not None and end["levels_past"] == 0, (axis, end)
+
+
+def test_only_the_readmes_protocol_sets_the_ladders():
+    assert StressConfig().sets_the_ladders()
+    for changed in ({"seed": 1}, {"tests": 40}, {"controllers": ("pose-pid",)}, {"vehicles": "agile-payload"},
+                    {"control_hz": 50.0}):
+        assert not StressConfig(**changed).sets_the_ladders(), changed

@@ -139,15 +139,8 @@ def cmd_stress(args: argparse.Namespace) -> int:
 
     for result in meta["separation"].values():
         print("\n".join(summary_lines(result)))
-    from quadrl.eval.stress import DEFAULT_TESTS, ladder_notes
-
-    if (not config.controllers and config.seed == 0 and config.tests == DEFAULT_TESTS
-            and config.vehicles == "payload-experiment" and config.control_hz is None):
-        # The run the built-in ladders are set by (SPEC 10: the shipped controllers, the README's protocol);
-        # at another seed a ladder's end moves with the noise of 200 tests.
-        ends = {a: end for a, end in meta["ladder_ends"].items() if a not in config.levels}
-        for line in ladder_notes(ends):
-            print(line)
+    for line in meta["ladder_notes"]:
+        print(line)
     print(f"wrote {args.out}/stress.csv, stress.json and stress.png in {meta['wall_time_s'] / 60:.1f} min")
     return 0
 

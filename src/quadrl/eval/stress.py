@@ -202,6 +202,14 @@ class StressConfig:
     def names(self) -> tuple[str, ...]:
         return self.controllers or default_controllers()
 
+    def sets_the_ladders(self) -> bool:
+        """Whether this is the run the built-in ladders are held to (SPEC 10: the shipped
+        controllers; the README's protocol: seed 0, the default tests, vehicles and rate). At
+        another seed a ladder's end moves with the noise of 200 tests."""
+        default = StressConfig()
+        return (not self.controllers and self.seed == default.seed and self.tests == default.tests
+                and self.vehicles == default.vehicles and self.control_hz == default.control_hz)
+
 
 POLICY_CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
 """Controllers ``StressConfig.policy`` (``--policy``) can replace the shipped policy of."""
@@ -430,7 +438,8 @@ def thresholds(rows: list[dict]) -> dict:
 
 
 LADDER_END = 0.5
-"""SPEC 10: an axis' ladder goes on until the best shipped controller is below this success rate."""
+"""Success rate below which an axis' ladder ends [SPEC 10: "its ladder goes on until the best
+shipped controller is below 50%"]."""
 
 
 def ladder_ends(rows: list[dict]) -> dict:
@@ -594,7 +603,9 @@ def stress(config: StressConfig, out: str | Path, *, backend: str = "local", wor
            progress: bool = True, resume: bool = False, command: str = "") -> dict:
     """Run the suite and write ``stress.csv``, ``stress.json`` and ``stress.png`` under ``out``.
     ``stress.json`` holds, beside the run's identity, where each controller falls below 90% and
-    50% and, for each flown beside the paper's three, :func:`~quadrl.eval.separation.separations`."""
+    50%, where each ladder ends against SPEC 10's rule (:func:`ladder_ends`; for the run that sets
+    the built-in ladders, :func:`ladder_notes` of those off it) and, for each flown beside the
+    paper's three, :func:`~quadrl.eval.separation.separations`."""
     from quadrl.eval.separation import separations
     from quadrl.io import git_commit, write_csv, write_json
 
@@ -604,11 +615,14 @@ def stress(config: StressConfig, out: str | Path, *, backend: str = "local", wor
     records = run_jobs(jobs, out, backend=backend, workers=workers, progress=progress, resume=resume)
     rows = rows_from(records)
     write_csv(out / "stress.csv", rows)
+    ends = ladder_ends(rows)
     meta = {
         "command": command, "commit": git_commit(), "config": {**asdict(config), "controllers": list(config.names())},
         "ladders": {a: list(config.ladder(a)) for a in config.axes},
         "axes": {a: {"unit": AXES[a].unit, "description": AXES[a].description} for a in config.axes},
-        "base_disturbances": PAPER_DISTURBANCES, "thresholds": thresholds(rows), "ladder_ends": ladder_ends(rows),
+        "base_disturbances": PAPER_DISTURBANCES, "thresholds": thresholds(rows), "ladder_ends": ends,
+        "ladder_notes": ladder_notes({a: end for a, end in ends.items() if a not in config.levels})
+        if config.sets_the_ladders() else [],
         "separation": separations(rows),
         "wall_time_s": time.perf_counter() - started, "backend": backend,
     }
