@@ -143,11 +143,12 @@ def main() -> None:
         def torch_step(x):  # what LearnedController does per step, without its 128-row blocks
             rows = inputs.rows(x.astype(np.float64) if integral else x)
             if reference.mirror is not None:
-                rows = np.concatenate([rows, mirror_rows(rows, reference.mirror)])
+                rows = np.concatenate([rows, *(mirror_rows(rows, t) for t in reference.mirror)])
             with torch.no_grad():
                 action = actor.deterministic(torch.from_numpy(np.ascontiguousarray(rows, np.float32))).numpy()
             if reference.mirror is not None:
-                action = symmetric_actions(action[:1], action[1:])
+                action = symmetric_actions(action[:1], [action[j + 1 : j + 2] for j in range(len(reference.mirror))],
+                                           [t[2] for t in reference.mirror])
             inputs.acted(action)
             return action
 
@@ -178,7 +179,7 @@ def main() -> None:
     which = f"shipped {name} policy" if args.policy is None else f"{name} policy {args.policy}"
     print(f"{which}, {hidden[0].in_features}-{'-'.join(str(h.out_features) for h in hidden)}-4, "
           f"{'with the position integral' if integral else 'the network alone'}"
-          f"{', mirror-averaged' if reference.mirror is not None else ''}, batch 1, one thread, "
+          f"{f', averaged over the {reference.symmetry} symmetry' if reference.mirror is not None else ''}, batch 1, one thread, "
           f"median of {args.calls} calls each")
     width = max(len(label) for label, _ in rows)
     for label, us in rows:

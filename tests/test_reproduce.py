@@ -320,7 +320,7 @@ def test_report_mends_what_a_researcher_asked_for(tiny_report):
     flown = {line.split("**")[1]: line for line in report.splitlines() if line.startswith("- **") and "position integral" in line}
     assert "K = 0.5 /s within 0.3 m, clipped at 0.3 m;" in flown["fully learned"] and "mirror" not in flown["fully learned"]
     assert "K = 0.5 /s within 0.6 m and slower than 0.2 m/s, clipped at 0.6 m;" in flown["adaptive"]
-    assert "mirror image (half-turn symmetry" in flown["adaptive"]
+    assert "its three mirror images (half-turn+diagonals symmetry" in flown["adaptive"]
 
 
 def _flight(test: int, success: bool, x: float, steps: int = 40) -> dict:

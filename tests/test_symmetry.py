@@ -20,18 +20,30 @@ from quadrl.envs.observation import Measurement
 from quadrl.pipeline.ship import save_with
 from quadrl.policy.file import load_policy
 from quadrl.policy.history import input_width
-from quadrl.policy.symmetry import ACTION_SOURCE, OBS_SIGN, mirror_rows, mirror_table, symmetry_from_metadata
+from quadrl.policy.symmetry import (ACTION_SOURCE, DIAGONAL_ACTION_SOURCE, DIAGONAL_OBS_SIGN, DIAGONAL_OBS_SOURCE, OBS_SIGN,
+                                    mirror_rows, mirror_table, mirror_tables, symmetric_actions, symmetry_from_metadata)
 from quadrl.sim.simulator import Simulator
 from quadrl.sim.vehicle import Vehicles
 
 DT = 1.0 / 40.0
 
 
+def _shipped_network_with(symmetry: str, folder):
+    path = folder / f"adaptive-{symmetry}.safetensors"
+    save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": symmetry}, path)
+    return path
+
+
 @pytest.fixture(scope="module")
 def symmetric_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("symmetry") / "adaptive-sym.safetensors"
-    save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": "half-turn"}, path)
-    return path
+    """The shipped network averaged over the half turn alone."""
+    return _shipped_network_with("half-turn", tmp_path_factory.mktemp("symmetry"))
+
+
+@pytest.fixture(scope="module")
+def group_file(tmp_path_factory):
+    """The shipped network averaged over the half turn and the diagonal reflections."""
+    return _shipped_network_with("half-turn+diagonals", tmp_path_factory.mktemp("symmetry"))
 
 
 def test_the_half_turn_is_a_symmetry_of_the_simulator():
@@ -56,15 +68,53 @@ def test_the_half_turn_is_a_symmetry_of_the_simulator():
         sim.step(np.stack([rpm, rpm[ACTION_SOURCE]]))
 
 
+def test_the_diagonal_reflection_is_a_symmetry_of_the_simulator():
+    """Vehicle 1 starts as vehicle 0 reflected in the plane x = y (position and world velocity
+    with x and y swapped, the quaternion (w, -y, -x, -z), the body rates (-q, -p, -r)) and flies
+    vehicle 0's motor commands with motors 1 <-> 4, 2 <-> 3: its state stays vehicle 0's
+    reflection (to rounding), and its observation is DIAGONAL_OBS_SIGN * obs[DIAGONAL_OBS_SOURCE]
+    to first order in the tilt (the Euler angles' second-order term, measured here)."""
+    from quadrl.sim.state import POS, QUAT, RATES, VEL
+
+    rng = np.random.default_rng(5)
+    vehicles = Vehicles([9.0, 9.0], [0.12, 0.12], [0.25, 0.25], [1.1, 1.1])
+    sim = Simulator(vehicles, DT)
+    p, euler, v, w = rng.normal(0, 0.5, 3), rng.normal(0, 0.05, 3), rng.normal(0, 0.5, 3), rng.normal(0, 0.5, 3)
+    sim.reset(position=np.stack([p, p]), euler=np.stack([euler, euler]), velocity=np.stack([v, v]), rates=np.stack([w, w]))
+
+    def reflected(s):
+        out = s.copy()
+        out[POS], out[VEL] = s[POS][[1, 0, 2]], s[VEL][[1, 0, 2]]
+        qw, qx, qy, qz = s[QUAT]
+        out[QUAT] = [qw, -qy, -qx, -qz]
+        out[RATES] = -s[RATES][[1, 0, 2]]
+        return out
+    sim.state[1] = reflected(sim.state[0])
+    measurement = Measurement(2)
+    target, yaw = np.zeros((2, 3)), np.zeros(2)
+    for step in range(40):
+        np.testing.assert_allclose(sim.state[1], reflected(sim.state[0]), atol=1e-9, err_msg=f"step {step}")
+        measurement.update(sim.state, target, yaw)
+        obs = measurement.obs
+        mirrored = obs[0][DIAGONAL_OBS_SOURCE] * DIAGONAL_OBS_SIGN
+        tilt = np.abs(obs[0, 4:6]).max()
+        np.testing.assert_allclose(obs[1], mirrored, atol=tilt * tilt + 1e-9, err_msg=f"step {step}")
+        exact = [0, 1, 2, 6, 7, 8, 9, 10, 11]  # positions, velocities, rates: no angle in them
+        np.testing.assert_allclose(obs[1, exact], mirrored[exact], atol=1e-9, err_msg=f"step {step}")
+        rpm = vehicles.hover_rpm[0] * (1.0 + rng.normal(0, 0.02, 4))
+        sim.step(np.stack([rpm, rpm[DIAGONAL_ACTION_SOURCE]]))
+
+
+@pytest.mark.parametrize("element", ["half-turn", "diagonal", "anti-diagonal"])
 @pytest.mark.parametrize("history", [None, 0, 1, 3, 8])
-def test_the_mirror_is_its_own_inverse(history):
+def test_the_mirror_is_its_own_inverse(history, element):
     width = 12 if history is None else input_width(history)
-    table = mirror_table(history)
+    table = mirror_table(history, element)
     assert table[0].shape == table[1].shape == (width,)
     rows = np.random.default_rng(1).normal(0, 1, (5, width)).astype(np.float32)
     once = mirror_rows(rows, table)
     assert not np.array_equal(once, rows) and np.array_equal(mirror_rows(once, table), rows)
-    if history:  # the period and the current yaw error stay; the last action's motors swap
+    if history and element == "half-turn":  # the period and the current yaw error stay; the last action's motors swap
         assert once[0, -1] == rows[0, -1] and once[0, 3] == rows[0, 3]
         first_action = 12 * (history + 1)
         assert np.array_equal(once[:, first_action : first_action + 4], rows[:, first_action + ACTION_SOURCE])
@@ -83,12 +133,48 @@ def test_a_symmetric_policy_respects_the_symmetry_bit_for_bit(symmetric_file):
     assert np.array_equal(controller.actions(rows[:1]), actions[:1])
 
 
-def test_exports_fly_the_symmetric_controller(symmetric_file, tmp_path):
+def test_the_four_maps_commute_and_the_averaged_policy_respects_each_bit_for_bit(group_file, symmetric_file):
+    """The half turn, the two diagonal reflections: each its own inverse, the half turn after the
+    diagonal is the anti-diagonal, and the controller averaged over the four has
+    ``pi(M x) = P pi(x)`` exactly for each map, at any batch size."""
+    controller = LearnedController("adaptive", group_file)
+    assert controller.symmetry == "half-turn+diagonals" and len(controller.mirror) == 3
+    half, diagonal, anti = controller.mirror
+    rows = np.random.default_rng(6).normal(0, 0.5, (200, input_width(controller.history))).astype(np.float32)
+    assert np.array_equal(mirror_rows(mirror_rows(rows, diagonal), half), mirror_rows(rows, anti))
+    assert np.array_equal(mirror_rows(mirror_rows(rows, half), diagonal), mirror_rows(rows, anti))
+    assert np.array_equal(anti[2], ACTION_SOURCE[DIAGONAL_ACTION_SOURCE])
+    actions = controller.actions(rows)
+    for table in controller.mirror:
+        assert np.array_equal(controller.actions(mirror_rows(rows, table)), actions[:, table[2]])
+    assert np.array_equal(controller.actions(rows[:1]), actions[:1])
+    half_turn_only = LearnedController("adaptive", symmetric_file)
+    assert half_turn_only.symmetry == "half-turn" and not np.allclose(half_turn_only.actions(rows), actions, atol=1e-3)
+
+
+def test_symmetric_actions_sum_in_the_exports_order():
+    rng = np.random.default_rng(7)
+    a, b, c, d = (rng.normal(0, 1, (5, 4)).astype(np.float32) for _ in range(4))
+    tables = mirror_tables("half-turn+diagonals", None)
+    got = symmetric_actions(a, [b, c, d], [t[2] for t in tables])
+    want = np.float32(0.25) * ((a + b[:, tables[0][2]]) + (c[:, tables[1][2]] + d[:, tables[2][2]]))
+    assert got.dtype == np.float32 and np.array_equal(got, want)
+    assert np.array_equal(symmetric_actions(a, b), np.float32(0.5) * (a + b[:, ACTION_SOURCE]))
+    with pytest.raises(ValueError, match="2 mirrored actions for 3 maps"):
+        symmetric_actions(a, [b, c], [t[2] for t in tables])
+    with pytest.raises(ValueError, match="must be one of"):
+        mirror_tables("quarter-turn", None)
+
+
+@pytest.mark.parametrize("which", ["symmetric_file", "group_file"])
+def test_exports_fly_the_symmetric_controller(which, tmp_path, request):
+    symmetric_file = request.getfixturevalue(which)
     reference = LearnedController("adaptive", symmetric_file)
     onnx_path = export("adaptive", "onnx", tmp_path / "sym.onnx", policy=symmetric_file)[0]
     source, header = export("adaptive", "c", tmp_path / "sym.c", policy=symmetric_file)
     meta = json.loads(onnx_metadata(onnx_path)[SYMMETRY_KEY])
-    assert meta["symmetry"] == "half-turn" and meta["source"] == mirror_table(reference.history)[0].tolist()
+    assert meta["symmetry"] == reference.symmetry and meta["source"] == mirror_table(reference.history)[0].tolist()
+    assert [e["source"] for e in meta["elements"]] == [t[0].tolist() for t in reference.mirror]
     assert "symmetric_network(in, action);" in source.read_text() and "mirror image" in header.read_text()
     assert "symmetric_network" not in export("adaptive", "c", tmp_path / "plain.c", symmetry=False)[0].read_text()
     flights = record_flights(reference, tests=4)
@@ -127,7 +213,7 @@ def test_no_symmetry_flies_the_network_as_trained(symmetric_file, tmp_path):
 
 
 def test_bad_symmetry_metadata_is_one_line(symmetric_file, tmp_path):
-    with pytest.raises(ValueError, match=r"symmetry = 'quarter-turn' must be one of \['half-turn'\] or null"):
+    with pytest.raises(ValueError, match=r"symmetry = 'quarter-turn' must be one of \['half-turn', 'half-turn\+diagonals'\] or null"):
         symmetry_from_metadata({"symmetry": "quarter-turn"}, "adaptive")
     with pytest.raises(ValueError, match="velocity setpoints|command the motors.*not 'cascade'"):
         symmetry_from_metadata({"symmetry": "half-turn"}, "cascade")
@@ -139,17 +225,18 @@ def test_bad_symmetry_metadata_is_one_line(symmetric_file, tmp_path):
     assert not bad.exists()
 
 
+@pytest.mark.parametrize("symmetry", ["half-turn", "half-turn+diagonals"])
 @pytest.mark.parametrize("integral", [True, False])
-def test_a_symmetric_fully_learned_policy_exports_too(tmp_path, integral):
+def test_a_symmetric_fully_learned_policy_exports_too(tmp_path, integral, symmetry):
     """The 12-value path (no window): C and ONNX against the Python controller over recorded
     payload flights replayed open loop (the paper's policies read no past actions, so a replay is
     a fair test), with and without the integral."""
     from quadrl.deploy.parity import replay
 
     path = tmp_path / "fl-sym.safetensors"
-    save_with(shipped_policy_path("fully-learned"), "fully-learned", {"symmetry": "half-turn"}, path)
+    save_with(shipped_policy_path("fully-learned"), "fully-learned", {"symmetry": symmetry}, path)
     reference = LearnedController("fully-learned", path, integral=integral)
-    assert reference.symmetry == "half-turn"
+    assert reference.symmetry == symmetry
     obs = record_flights(LearnedController("fully-learned"), tests=4).obs[:300]
     expected, _ = replay(reference, obs, DT)
     source, _ = export("fully-learned", "c", tmp_path / "fl.c", policy=path, integral=integral)

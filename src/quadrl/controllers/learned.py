@@ -7,7 +7,7 @@ motors, at any control rate (trained at 40 and 100 Hz, :mod:`quadrl.rl.adaptive`
 Policies are the ``policy.safetensors`` files ``quadrl train`` writes (format in
 :mod:`quadrl.policy.file`: tensors and a JSON header, nothing that runs code); the shipped
 ones live in ``quadrl/data/policies``. A file may ask for its network to be averaged with its
-mirror image under the vehicle's half-turn symmetry (``symmetry``, :mod:`quadrl.policy.symmetry`;
+mirror images under the vehicle's symmetries (``symmetry``, :mod:`quadrl.policy.symmetry`;
 the shipped adaptive policy does): :meth:`LearnedController.actions`.
 
 A row's action does not depend on the batch it is computed in: see :data:`INFERENCE_BLOCK`.
@@ -29,7 +29,7 @@ from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
 from quadrl.policy.inputs import ActorInputs
 from quadrl.policy.integral import IntegralSettings, PositionIntegral
-from quadrl.policy.symmetry import mirror_rows, mirror_table, symmetric_actions, symmetry_from_metadata
+from quadrl.policy.symmetry import mirror_rows, mirror_tables, symmetric_actions, symmetry_from_metadata
 
 PAPER_LEARNED = ("fully-learned", "fixed", "cascade")
 """The paper's three learned controllers [paper 3.1]."""
@@ -118,9 +118,10 @@ class LearnedController:
         """The integral's K, R, L: the policy file's ``position_integral``, else the module's."""
         asked = symmetry_from_metadata(self.metadata, name, where=f"policy file {path}")
         self.symmetry = asked if symmetry else None
-        """``"half-turn"`` where the policy file asks for the network averaged with its mirror image
-        (:mod:`quadrl.policy.symmetry`) and ``symmetry`` is True, else None."""
-        self.mirror = mirror_table(self.history) if self.symmetry is not None else None
+        """The symmetry the policy file asks the network to be averaged over (``"half-turn"`` or
+        ``"half-turn+diagonals"``, :mod:`quadrl.policy.symmetry`) where ``symmetry`` is True, else None."""
+        self.mirror = mirror_tables(self.symmetry, self.history) if self.symmetry is not None else None
+        """The maps the network is averaged over besides the identity (:func:`~quadrl.policy.symmetry.mirror_tables`), or None."""
         self.inputs: ActorInputs | None = None
         self.n: int | None = None
 
@@ -143,10 +144,12 @@ class LearnedController:
         if self.mirror is None:
             return blocked_deterministic(self.actor, rows)
         # One pass over the rows and their mirror images together: a row's action does not depend
-        # on its block (INFERENCE_BLOCK), and one vehicle then pays for one 128-row block, not two.
+        # on its block (INFERENCE_BLOCK), and one vehicle then pays for one 128-row block, not two or four.
         n = len(rows)
-        both = blocked_deterministic(self.actor, np.concatenate([np.asarray(rows, np.float32), mirror_rows(rows, self.mirror)]))
-        return symmetric_actions(both[:n], both[n:])
+        rows = np.asarray(rows, np.float32)
+        every = blocked_deterministic(self.actor, np.concatenate([rows, *(mirror_rows(rows, t) for t in self.mirror)]))
+        mirrored = [every[n * (j + 1) : n * (j + 2)] for j in range(len(self.mirror))]
+        return symmetric_actions(every[:n], mirrored, [t[2] for t in self.mirror])
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         obs = check_observations(obs, self.n, self.name)

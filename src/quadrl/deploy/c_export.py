@@ -58,10 +58,10 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   control rate an input: the export's rate (``quadrl export --control-hz``, 40 Hz by default) or
   ``-DQUADRL_POLICY_DT_S``. ``quadrl_policy_network`` then takes the full input row;
   ``quadrl_policy_input_size()`` and ``quadrl_policy_history()`` say its layout.
-- A policy whose file asks for the half-turn symmetry (:mod:`quadrl.policy.symmetry`) acts
-  through ``symmetric_network``: ``quadrl_policy_network`` on the input row and on its mirror
-  image (``MIRROR_SIGN[k] * in[MIRROR_SOURCE[k]]``), the action ``0.5f * (a[k] + b[MIRROR_ACTION[k]])``;
-  ``quadrl_policy_network`` stays the network alone.
+- A policy whose file asks for a symmetry (:mod:`quadrl.policy.symmetry`) acts through
+  ``symmetric_network``: ``quadrl_policy_network`` on the input row and on each of its mirror
+  images (``MIRROR_SIGN[k] * in[MIRROR_SOURCE[k]]``), the action their average (the half turn:
+  ``0.5f * (a[k] + b[MIRROR_ACTION[k]])``); ``quadrl_policy_network`` stays the network alone.
 - Every export with a control period (cascade, integral, window) defines ``quadrl_policy_dt_s()``.
 
 Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) and of the position
@@ -90,7 +90,7 @@ from quadrl.deploy.policy import (ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedP
                                   window_size)
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
-from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
+from quadrl.policy.symmetry import ELEMENTS, mirror_tables
 
 __all__ = ["CFLAGS", "CONTROL_DT_S", "CController", "CPolicy", "c_double", "c_float", "c_paths", "compile_shared", "to_c"]
 # CONTROL_DT_S (from quadrl.deploy.policy): the period the cascade's velocity PID and the position
@@ -327,30 +327,40 @@ def _action_function(policy: ExportedPolicy) -> str:
 
 
 def _symmetry_code(policy: ExportedPolicy) -> str:
-    """``symmetric_network``: the network on the input and on its mirror image, the two actions
-    averaged (:mod:`quadrl.policy.symmetry`), in float as Python: ``0.5f * (a[k] + b[P[k]])``."""
-    source, sign = mirror_table(policy.history)
-    width = len(source)
+    """``symmetric_network``: the network on the input and on each of its mirror images, the actions
+    averaged (:mod:`quadrl.policy.symmetry`), in float as Python: the half turn
+    ``0.5f * (a[k] + b[P[k]])``, the group of four ``0.25f * ((a[k] + b[P_b[k]]) + (c[P_c[k]] + d[P_d[k]]))``."""
+    tables = mirror_tables(policy.symmetry, policy.history)
+    width = len(tables[0][0])
 
     def table(values, fmt):
         return textwrap.fill(", ".join(fmt(v) for v in values), width=96, initial_indent="    ", subsequent_indent="    ")
-    return "\n".join([
-        "/* The half-turn mirror (quadrl.policy.symmetry): mirrored input k = MIRROR_SIGN[k] * in[MIRROR_SOURCE[k]]. */",
-        f"static const int MIRROR_SOURCE[{width}] = {{", table(source, str), "};",
-        f"static const float MIRROR_SIGN[{width}] = {{", table(sign, lambda v: "1.0f" if v > 0 else "-1.0f"), "};",
-        f"static const int MIRROR_ACTION[4] = {{{', '.join(str(int(v)) for v in ACTION_SOURCE)}}};",
-        "",
+    suffixes = ["" if j == 0 else f"_{name.upper().replace('-', '_')}" for j, name in enumerate(ELEMENTS[policy.symmetry])]
+    lines = []
+    for suffix, name, (source, sign, action_source) in zip(suffixes, ELEMENTS[policy.symmetry], tables):
+        lines += [
+            f"/* The {name} mirror (quadrl.policy.symmetry): mirrored input k = MIRROR{suffix}_SIGN[k] * in[MIRROR{suffix}_SOURCE[k]]. */",
+            f"static const int MIRROR{suffix}_SOURCE[{width}] = {{", table(source, str), "};",
+            f"static const float MIRROR{suffix}_SIGN[{width}] = {{", table(sign, lambda v: "1.0f" if v > 0 else "-1.0f"), "};",
+            f"static const int MIRROR{suffix}_ACTION[4] = {{{', '.join(str(int(v)) for v in action_source)}}};",
+            ""]
+    names = "bcd"[:len(tables)]
+    lines += [
         f"static void symmetric_network(const float in[{width}], float action[4])",
         "{",
-        f"    float mirrored[{width}], a[4], b[4];",
+        f"    float mirrored[{width}], a[4], {', '.join(f'{x}[4]' for x in names)};",
         "    int k;",
-        f"    for (k = 0; k < {width}; ++k) mirrored[k] = in[MIRROR_SOURCE[k]] * MIRROR_SIGN[k];",
-        "    quadrl_policy_network(in, a);",
-        "    quadrl_policy_network(mirrored, b);",
-        "    for (k = 0; k < 4; ++k) action[k] = 0.5f * (a[k] + b[MIRROR_ACTION[k]]);",
-        "}",
-        "",
-    ])
+        "    quadrl_policy_network(in, a);"]
+    for suffix, x in zip(suffixes, names):
+        lines += [f"    for (k = 0; k < {width}; ++k) mirrored[k] = in[MIRROR{suffix}_SOURCE[k]] * MIRROR{suffix}_SIGN[k];",
+                  f"    quadrl_policy_network(mirrored, {x});"]
+    if len(tables) == 1:
+        lines.append("    for (k = 0; k < 4; ++k) action[k] = 0.5f * (a[k] + b[MIRROR_ACTION[k]]);")
+    else:
+        s1, s2 = suffixes[1], suffixes[2]
+        lines += ["    for (k = 0; k < 4; ++k)",
+                  f"        action[k] = 0.25f * ((a[k] + b[MIRROR_ACTION[k]]) + (c[MIRROR{s1}_ACTION[k]] + d[MIRROR{s2}_ACTION[k]]));"]
+    return "\n".join([*lines, "}", ""])
 
 
 def _motor_code(policy: ExportedPolicy) -> str:
@@ -559,7 +569,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
     if cascade and history is not None:
         raise ValueError("a cascade policy reads the 12 values alone; it has no history window")
     if cascade and policy.symmetry is not None:
-        raise ValueError("a cascade policy's actions are velocity setpoints; the half-turn mirror is for motor actions")
+        raise ValueError("a cascade policy's actions are velocity setpoints; the mirror average is for motor actions")
     stepped = cascade or integral or history is not None  # code that needs the control period
     rate_hz = 1.0 / policy.dt_s
     rate_note = "40 Hz [SPEC 5]" if policy.dt_s == CONTROL_DT_S else f"{rate_hz:g} Hz (quadrl export --control-hz)"
@@ -610,7 +620,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
           if cascade else []),
         *(_comment_lines(_integral_doc(cascade, policy.dt_s, policy.integral_settings)) if integral else []),
         *(_comment_lines(_window_doc(policy)) if history is not None else []),
-        *(_comment_lines("\n" + textwrap.fill("Symmetric: quadrl_policy_act's action is " + symmetry_rule(history) + ".", width=96))
+        *(_comment_lines("\n" + textwrap.fill("Symmetric: quadrl_policy_act's action is " + symmetry_rule(history, policy.symmetry) + ".", width=96))
           if policy.symmetry is not None else []),
         " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
         " *",

@@ -42,11 +42,11 @@ The adaptive controller's window (:mod:`quadrl.policy.history`, ``K`` steps) is 
   ``K - 1`` actions, and 1. The rule is in ``metadata_props`` (``quadrl.history_window``). With
   ``K = 0`` there is no window state: the network reads ``o_t`` and the period.
 
-A policy whose file asks for the half-turn symmetry (:mod:`quadrl.policy.symmetry`, the shipped
-adaptive one) runs its network twice, on the input row and on its mirror image (``Gather`` of the
-columns, ``Mul`` by their signs), and its ``action`` is ``0.5 * (a + b[:, [2, 3, 0, 1]])`` before the
-clip, as the Python controller; ``quadrl.symmetry`` in ``metadata_props`` holds the table and the
-rule. The window and the integral are the same; the graph reads and writes the same tensors.
+A policy whose file asks for a symmetry (:mod:`quadrl.policy.symmetry`, the shipped adaptive one)
+runs its network on the input row and on each of its mirror images (``Gather`` of the columns,
+``Mul`` by their signs), and its ``action`` is their average before the clip, as the Python
+controller (the half turn: ``0.5 * (a + b[:, [2, 3, 0, 1]])``); ``quadrl.symmetry`` in
+``metadata_props`` holds the tables and the rule. The window and the integral are the same; the graph reads and writes the same tensors.
 
 ``export(..., integral=False)`` writes the network alone (``obs`` -> ``action``, no state): the
 controller ``quadrl.controllers.load(NAME, integral=False)`` flies, the file of before the integral
@@ -76,7 +76,7 @@ from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, integra
                                   symmetry_constants, symmetry_rule, window_constants, window_rule, window_size)
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, period_entry
 from quadrl.policy.integral import IntegralSettings
-from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
+from quadrl.policy.symmetry import ELEMENTS, mirror_tables
 
 OPSET = 17
 """ONNX operator set [chosen: Gemm-13, Relu-14, Tanh-13 and Clip-13 are all in it; onnxruntime >= 1.13 runs it]."""
@@ -243,21 +243,32 @@ def _network_nodes(helper, policy: ExportedPolicy, current: str, nodes: list, pr
 
 
 def _symmetry_nodes(helper, numpy_helper, policy: ExportedPolicy, network_input: str, action: str) -> tuple[list, list, str]:
-    """The network's second pass on the mirror image of its input and the average of the two
-    actions, as :class:`~quadrl.controllers.learned.LearnedController` computes them
-    (:mod:`quadrl.policy.symmetry`): ``0.5 * (a + b[:, [2, 3, 0, 1]])``, ``b`` the network's action on
-    ``row[:, source] * sign``; returns (nodes, initializers, averaged action)."""
-    source, sign = mirror_table(policy.history)
-    initializers = [numpy_helper.from_array(source, "mirror.source"), numpy_helper.from_array(sign, "mirror.sign"),
-                    numpy_helper.from_array(ACTION_SOURCE, "mirror.action_source"),
-                    numpy_helper.from_array(np.array(0.5, np.float32), "mirror.half")]
+    """The network's passes on the mirror images of its input and the average of the actions, as
+    :class:`~quadrl.controllers.learned.LearnedController` computes them (:mod:`quadrl.policy.symmetry`,
+    :func:`~quadrl.policy.symmetry.symmetric_actions`): the half turn ``0.5 * (a + b[:, [2, 3, 0, 1]])``,
+    the group of four ``0.25 * ((a + b[:, P_b]) + (c[:, P_c] + d[:, P_d]))``, each mirrored action the
+    network's on ``row[:, source] * sign``; returns (nodes, initializers, averaged action)."""
     n = helper.make_node
-    nodes = [n("Gather", [network_input, "mirror.source"], ["mirror.gathered"], name="mirror.gathered", axis=1),
-             n("Mul", ["mirror.gathered", "mirror.sign"], ["mirror.input"], name="mirror.input")]
-    mirrored = _network_nodes(helper, policy, "mirror.input", nodes, prefix="mirror.")
-    nodes += [n("Gather", [mirrored, "mirror.action_source"], ["mirror.action"], name="mirror.action", axis=1),
-              n("Add", [action, "mirror.action"], ["mirror.sum"], name="mirror.sum"),
-              n("Mul", ["mirror.sum", "mirror.half"], ["mirror.average"], name="mirror.average")]
+    nodes, initializers, mirrored = [], [], []
+    for j, (name, (source, sign, action_source)) in enumerate(zip(ELEMENTS[policy.symmetry],
+                                                                   mirror_tables(policy.symmetry, policy.history))):
+        p = "mirror." if j == 0 else f"mirror.{name}."  # the half turn's names as before the reflections
+        initializers += [numpy_helper.from_array(source, f"{p}source"), numpy_helper.from_array(sign, f"{p}sign"),
+                         numpy_helper.from_array(action_source, f"{p}action_source")]
+        nodes += [n("Gather", [network_input, f"{p}source"], [f"{p}gathered"], name=f"{p}gathered", axis=1),
+                  n("Mul", [f"{p}gathered", f"{p}sign"], [f"{p}input"], name=f"{p}input")]
+        out = _network_nodes(helper, policy, f"{p}input", nodes, prefix=p)
+        nodes.append(n("Gather", [out, f"{p}action_source"], [f"{p}action"], name=f"{p}action", axis=1))
+        mirrored.append(f"{p}action")
+    nodes.append(n("Add", [action, mirrored[0]], ["mirror.sum"], name="mirror.sum"))
+    if len(mirrored) == 1:
+        scale, scale_name, total = 0.5, "mirror.half", "mirror.sum"
+    else:
+        nodes += [n("Add", [mirrored[1], mirrored[2]], ["mirror.reflections"], name="mirror.reflections"),
+                  n("Add", ["mirror.sum", "mirror.reflections"], ["mirror.total"], name="mirror.total")]
+        scale, scale_name, total = 0.25, "mirror.quarter", "mirror.total"
+    initializers.append(numpy_helper.from_array(np.array(scale, np.float32), scale_name))
+    nodes.append(n("Mul", [total, scale_name], ["mirror.average"], name="mirror.average"))
     return nodes, initializers, "mirror.average"
 
 
@@ -314,7 +325,7 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
                     f"{WINDOW_OUTPUT} (feed it back as {WINDOW_INPUT} at the next step)")
         doc += f". Network input: {window_rule(policy.history, policy.dt_s)}"
     if policy.symmetry is not None:
-        doc += f". Action: {symmetry_rule(policy.history)}"
+        doc += f". Action: {symmetry_rule(policy.history, policy.symmetry)}"
     graph = helper.make_graph(nodes, f"quadrl_{policy.controller.replace('-', '_')}", inputs, outputs,
                               initializer=initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], ir_version=IR_VERSION,

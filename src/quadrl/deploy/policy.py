@@ -19,10 +19,10 @@ rule and constants they print come from :func:`integral_rule` and :func:`integra
 is from the Python constants. ``integral=False`` exports the network alone (``LearnedController(...,
 integral=False)``, the paper's controller): the files are those of before the integral existed.
 
-The half-turn symmetry. A policy file may ask for its network to be averaged with its mirror image
+The symmetries. A policy file may ask for its network to be averaged with its mirror images
 (``symmetry``, :mod:`quadrl.policy.symmetry`); :attr:`ExportedPolicy.symmetry` says so, and the
-exporters then run the network twice from :func:`~quadrl.policy.symmetry.mirror_table`'s table, the
-one the Python controller reads (:func:`symmetry_constants` records it in the provenance).
+exporters then run the network two or four times from :func:`~quadrl.policy.symmetry.mirror_tables`'
+tables, the ones the Python controller reads (:func:`symmetry_constants` records them in the provenance).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from quadrl.deploy.formats import EXPORTABLE
 from quadrl.io import file_sha256
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width, period_entry
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
-from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
+from quadrl.policy.symmetry import ACTION_SOURCE, ELEMENTS, HALF_TURN, mirror_table, mirror_tables
 
 OBS_SIZE = 12  # [SPEC 3]
 CONTROL_DT_S = 1.0 / 40.0
@@ -116,20 +116,31 @@ def window_constants(history: int, dt_s: float = CONTROL_DT_S) -> dict:
             "rule": window_rule(history, dt_s)}
 
 
-def symmetry_rule(history: int | None) -> str:
+def symmetry_rule(history: int | None, symmetry: str = HALF_TURN) -> str:
     """The averaged action in words, for the exports' doc strings and headers."""
     row = "the 12 values" if history is None else "the window's row"
     motors = ", ".join(str(int(k)) for k in ACTION_SOURCE)
-    return ("the network's action averaged with its mirror image under the half turn (quadrl.policy.symmetry): "
-            f"0.5 * (a + b[{motors}]), b the network's action on {row} mirrored as in[source[k]] * sign[k], "
-            "the observation (e_x, e_y, phi, theta, u, v, p, q) negated and the past actions' motors 1 <-> 3, 2 <-> 4")
+    if symmetry == HALF_TURN:
+        return ("the network's action averaged with its mirror image under the half turn (quadrl.policy.symmetry): "
+                f"0.5 * (a + b[{motors}]), b the network's action on {row} mirrored as in[source[k]] * sign[k], "
+                "the observation (e_x, e_y, phi, theta, u, v, p, q) negated and the past actions' motors 1 <-> 3, 2 <-> 4")
+    tables = mirror_tables(symmetry, history)
+    terms = ", ".join(f"{name} {chr(ord('b') + j)}[{', '.join(str(int(k)) for k in t[2])}]"
+                      for j, (name, t) in enumerate(zip(ELEMENTS[symmetry], tables)))
+    return ("the network's action averaged with its mirror images under the half turn and the reflections in the "
+            f"diagonals x = y and x = -y (quadrl.policy.symmetry): 0.25 * ((a + b[P_b]) + (c[P_c] + d[P_d])), a the "
+            f"network's action on {row}, b, c, d on {row} mirrored as in[source[k]] * sign[k] by each map's table "
+            f"(the metadata's elements), the motors relabelled: {terms}")
 
 
 def symmetry_constants(symmetry: str, history: int | None) -> dict:
-    """The mirror's table, as the exports' metadata records it."""
+    """The mirror's tables, as the exports' metadata records them: the half turn's at the top level
+    (``source``, ``sign``, ``action_source``), every map's in ``elements``."""
     source, sign = mirror_table(history)
+    elements = [{"map": name, "source": t[0].tolist(), "sign": t[1].tolist(), "action_source": t[2].tolist()}
+                for name, t in zip(ELEMENTS[symmetry], mirror_tables(symmetry, history))]
     return {"symmetry": symmetry, "source": source.tolist(), "sign": sign.tolist(),
-            "action_source": ACTION_SOURCE.tolist(), "rule": symmetry_rule(history)}
+            "action_source": ACTION_SOURCE.tolist(), "elements": elements, "rule": symmetry_rule(history, symmetry)}
 
 
 @dataclass(frozen=True)
@@ -165,8 +176,8 @@ class ExportedPolicy:
     integral_settings: IntegralSettings = DEFAULT_INTEGRAL
     """The integral's K, R, L: the policy file's, else the module's."""
     symmetry: str | None = None
-    """``"half-turn"``: the action is the network's averaged with its mirror image
-    (:mod:`quadrl.policy.symmetry`), as the policy file asks; None: the network's."""
+    """``"half-turn"`` or ``"half-turn+diagonals"``: the action is the network's averaged with its
+    mirror images (:mod:`quadrl.policy.symmetry`), as the policy file asks; None: the network's."""
 
     @property
     def input_size(self) -> int:

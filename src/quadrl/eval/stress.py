@@ -55,7 +55,7 @@ class Axis:
 AXES: dict[str, Axis] = {
     a.name: a
     for a in (
-        Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5), "fraction of the empty mass",
+        Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0), "fraction of the empty mass",
              "payload picked up (paper 0.3)", lambda v: {"payload": v}),
         Axis("noise", (0.05, 0.075, 0.1, 0.15, 0.2, 0.3), "std of every observation component",
              "sensor noise (paper 0.05)", lambda v: {"noise": v}),
@@ -85,7 +85,9 @@ learned controllers flew with their position integral (the fixed-vehicle policy 
 puts their end (200 tests at seed 0): payload, latency, wind and rpm_max ended with it still at
 64, 53, 70 and 51%, so they go on to 3.5 (47%), 5 steps (1.5%), 0.3 (17%) and 5000 RPM (25%);
 motor_delay went one level past the first below 50% (0.9, where every controller fails) and gust
-two (0.15, the cascade 34%), so 0.95 and 0.2, 0.3 (every controller at 0-4.5%) are gone."""
+two (0.15, the cascade 34%), so 0.95 and 0.2, 0.3 (every controller at 0-4.5%) are gone. Averaged
+over the diagonal reflections as well, the adaptive controller held 53% at a payload of 3.5, so
+that ladder goes on to 4.0 (44%; 4.5: 28%)."""
 
 DEFAULT_TESTS = 200
 """Tests per controller, axis and level [SPEC 10: N tests, default 200]."""

@@ -7,13 +7,13 @@ selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training c
 
     .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
         [--integral-radius R] [--integral-limit L] [--integral-gain K] [--integral-speed S]
-        [--symmetry half-turn]
+        [--symmetry half-turn|half-turn+diagonals]
     .venv/bin/python -m quadrl.pipeline.ship NAME --reselect --selection SELECTION_JSON --command "..."
-    .venv/bin/python -m quadrl.pipeline.ship NAME --reflown [--integral-* ...] [--symmetry half-turn] --command "..."
+    .venv/bin/python -m quadrl.pipeline.ship NAME --reflown [--integral-* ...] [--symmetry half-turn|half-turn+diagonals] --command "..."
 
 ``--integral-*`` ship the policy with its own position-integral constants
 (:class:`quadrl.policy.integral.IntegralSettings`, recorded in the policy file's metadata, so
-every loader and export flies them); ``--symmetry half-turn`` ships it averaged with its mirror
+every loader and export flies them); ``--symmetry half-turn`` (or ``half-turn+diagonals``) ships it averaged with its mirror
 image (:mod:`quadrl.policy.symmetry`, recorded the same way). The tensors stay the run's.
 ``--reflown`` changes only those flight settings of a policy already shipped (the given
 ``--integral-*`` replace its own, the rest kept), without its run folder.

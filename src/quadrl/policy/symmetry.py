@@ -1,4 +1,4 @@
-"""The half-turn symmetry of the plus-shaped quadrotor, and a policy averaged over it.
+"""The symmetries of the plus-shaped quadrotor, and a policy averaged over them.
 
 Why. Turn a flight by 180 degrees about the vertical through its target and relabel the motors
 1 <-> 3, 2 <-> 4 (motor 1 on +y, 2 on -x, 3 on -y, 4 on +x, :func:`quadrl.sim.dynamics.rotor_wrench`;
@@ -22,6 +22,27 @@ toward one side cancels against its mirror: the resting offset goes, the vertica
 the half turn keeps) is the position integral's to take. It costs a second pass of the network
 per step. What it buys was measured: README "Adaptive controller".
 
+The diagonal reflections. Reflect a flight in the vertical plane x = y through its target: a
+reflection turns every propeller's sense, and relabelling the motors 1 <-> 4, 2 <-> 3 (neighbours,
+which spin opposite ways) gives the vehicle back, its yaw negated (the quaternion ``(w, x, y, z) ->
+(w, -y, -x, -z)``, the body rates ``(p, q, r) -> (-q, -p, -r)``, the torques as ``rotor_wrench``
+gives them: checked in tests/test_symmetry.py). It holds for every vehicle the simulator has
+(``Ixx = Iyy``, four equal arms), the state exactly; the observation's Euler angles only to first
+order in the tilt (ZYX angles of the reflected attitude are ZXY ones of the original: roll and
+pitch trade places with a second-order correction, 0.01 rad at 0.2 rad of roll and pitch), so
+the linear map below is the reflection of a near-level flight:
+
+    (e_x, e_y, e_z, e_psi, phi, theta, u, v, w, p, q, r) -> (e_y, e_x, e_z, -e_psi, -theta, -phi, v, u, w, -q, -p, -r)
+
+With the half turn it makes a group of four (the identity, the half turn, the reflections in x = y
+and in x = -y; the maps commute). ``"half-turn+diagonals"`` averages the network over all four,
+
+    pi_sym(x) = 0.25 * ((pi(x) + P_h pi(M_h x)) + (P_d pi(M_d x) + P_a pi(M_a x)))
+
+a controller that respects the four maps bit for bit (each permutes the four terms within the
+pairs or swaps the pairs, and float addition commutes), in which a bias of the yaw or between
+roll and pitch cancels as well. It costs four passes of the network per step.
+
 The adaptive controller's input row (:mod:`quadrl.policy.history`) mirrors entry by entry: each
 observation of the window by ``M``, each past action by ``P``, the period as it is.
 :func:`mirror_table` gives, for a row of width ``W``, the source column and sign of each mirrored
@@ -35,8 +56,11 @@ import numpy as np
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH
 
 HALF_TURN = "half-turn"
-"""The one symmetry a policy file can ask for (metadata ``"symmetry": "half-turn"``)."""
-SYMMETRIES = (HALF_TURN,)
+"""Averaged over the half turn (metadata ``"symmetry": "half-turn"``)."""
+HALF_TURN_AND_DIAGONALS = "half-turn+diagonals"
+"""Averaged over the half turn and the two diagonal reflections (``"symmetry": "half-turn+diagonals"``)."""
+SYMMETRIES = (HALF_TURN, HALF_TURN_AND_DIAGONALS)
+"""What a policy file's ``symmetry`` may ask for."""
 
 OBS_SIGN = np.array([-1, -1, 1, 1, -1, -1, -1, -1, 1, -1, -1, 1], np.float32)
 """``M`` on one SPEC 3 observation: the sign of each of its 12 entries under the half turn [derived:
@@ -44,6 +68,31 @@ world turned by pi, body relabelled; checked against the simulator in tests/test
 ACTION_SOURCE = np.array([2, 3, 0, 1], np.int64)
 """``P`` on the motor actions: mirrored action ``k`` is action ``ACTION_SOURCE[k]`` [derived: SPEC 1's
 plus frame, motor 1 on +y, 2 on -x, 3 on -y, 4 on +x; 1 and 3 spin alike]."""
+
+DIAGONAL_OBS_SOURCE = np.array([1, 0, 2, 3, 5, 4, 7, 6, 8, 10, 9, 11], np.int64)
+DIAGONAL_OBS_SIGN = np.array([1, 1, 1, -1, -1, -1, 1, 1, 1, -1, -1, -1], np.float32)
+"""The reflection in x = y on one observation: mirrored entry ``k`` is ``DIAGONAL_OBS_SIGN[k] *
+obs[DIAGONAL_OBS_SOURCE[k]]`` [derived: e_x <-> e_y, u <-> v, roll <-> -pitch, rates ``(-q, -p, -r)``,
+yaw error negated; to first order in the tilt, checked against the simulator in tests/test_symmetry.py]."""
+DIAGONAL_ACTION_SOURCE = np.array([3, 2, 1, 0], np.int64)
+"""The reflection's motors: 1 <-> 4, 2 <-> 3 [derived: neighbours spin opposite ways, as a reflection needs]."""
+
+
+def _element(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(obs_source, obs_sign, action_source)`` of one map on one observation and one action."""
+    if name == "half-turn":
+        return np.arange(12, dtype=np.int64), OBS_SIGN, ACTION_SOURCE
+    if name == "diagonal":
+        return DIAGONAL_OBS_SOURCE, DIAGONAL_OBS_SIGN, DIAGONAL_ACTION_SOURCE
+    if name == "anti-diagonal":  # the half turn after the diagonal reflection (they commute)
+        return DIAGONAL_OBS_SOURCE, DIAGONAL_OBS_SIGN * OBS_SIGN[DIAGONAL_OBS_SOURCE], ACTION_SOURCE[DIAGONAL_ACTION_SOURCE]
+    raise ValueError(f"symmetry element = {name!r} must be one of ['half-turn', 'diagonal', 'anti-diagonal']")
+
+
+ELEMENTS = {HALF_TURN: ("half-turn",), HALF_TURN_AND_DIAGONALS: ("half-turn", "diagonal", "anti-diagonal")}
+"""The maps other than the identity each symmetry averages over, in the order the four-term sum
+pairs them: ``(identity + half turn) + (diagonal + anti-diagonal)``."""
+
 
 SYMMETRIC_CONTROLLERS = ("fully-learned", "fixed", "adaptive")
 """The learned controllers whose actions are the four motors (the cascade's are velocity setpoints)."""
@@ -64,34 +113,58 @@ def symmetry_from_metadata(metadata: dict, controller: str, where: str = "policy
     return value
 
 
-def mirror_table(history: int | None) -> tuple[np.ndarray, np.ndarray]:
+def mirror_table(history: int | None, element: str = "half-turn") -> tuple[np.ndarray, np.ndarray]:
     """``(source, sign)`` for the actor's input row: mirrored column ``k`` is
     ``sign[k] * row[source[k]]``. ``history``: the adaptive window (:mod:`quadrl.policy.history`'s
-    layout), None for the 12 values of the paper's policies."""
+    layout), None for the 12 values of the paper's policies; ``element``: ``"half-turn"``,
+    ``"diagonal"`` or ``"anti-diagonal"``."""
+    obs_source, obs_sign, action_source = _element(element)
     if history is None:
-        return np.arange(OBS_WIDTH, dtype=np.int64), OBS_SIGN.copy()
+        return obs_source.copy(), obs_sign.copy()
     k = int(history)
     width = OBS_WIDTH + k * (OBS_WIDTH + ACT_WIDTH) + 1
     source = np.arange(width, dtype=np.int64)
     sign = np.ones(width, np.float32)
     for j in range(k + 1):  # o_t, then o_(t-1) .. o_(t-K)
-        sign[OBS_WIDTH * j : OBS_WIDTH * (j + 1)] = OBS_SIGN
+        source[OBS_WIDTH * j : OBS_WIDTH * (j + 1)] = OBS_WIDTH * j + obs_source
+        sign[OBS_WIDTH * j : OBS_WIDTH * (j + 1)] = obs_sign
     actions = OBS_WIDTH * (k + 1)
     for j in range(k):  # a_(t-1) .. a_(t-K): the motors relabelled, no sign
         start = actions + ACT_WIDTH * j
-        source[start : start + ACT_WIDTH] = start + ACTION_SOURCE
+        source[start : start + ACT_WIDTH] = start + action_source
     return source, sign
 
 
-def mirror_rows(rows: np.ndarray, table: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    """``M`` on input rows ``(N, W)`` (float32), by :func:`mirror_table`'s ``table``."""
-    source, sign = table
+def mirror_tables(symmetry: str, history: int | None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``(source, sign, action_source)`` of each map ``symmetry`` averages over besides the
+    identity (:data:`ELEMENTS`' order): the row's table (:func:`mirror_table`) and the motors of
+    the network's action on the mirrored row (mirrored action ``k`` is its ``action_source[k]``)."""
+    if symmetry not in ELEMENTS:
+        raise ValueError(f"symmetry = {symmetry!r} must be one of {list(SYMMETRIES)}")
+    return [(*mirror_table(history, name), _element(name)[2].copy()) for name in ELEMENTS[symmetry]]
+
+
+def mirror_rows(rows: np.ndarray, table: tuple[np.ndarray, ...]) -> np.ndarray:
+    """``M`` on input rows ``(N, W)`` (float32), by :func:`mirror_table`'s ``table`` (or a
+    :func:`mirror_tables` entry)."""
+    source, sign = table[0], table[1]
     return np.asarray(rows, np.float32)[:, source] * sign
 
 
-def symmetric_actions(actions: np.ndarray, mirrored_actions: np.ndarray) -> np.ndarray:
-    """``0.5 * (pi(x) + P pi(M x))`` in float32, from the network's actions on the rows and on their
-    mirror images (the exports compute the same two float32 operations)."""
+def symmetric_actions(actions: np.ndarray, mirrored_actions, action_sources=(ACTION_SOURCE,)) -> np.ndarray:
+    """The average of the network's actions on the rows and, relabelled, on their mirror images, in
+    float32 in the order the exports compute it: ``0.5 * (a + b[:, P])`` for the half turn,
+    ``0.25 * ((a + b[:, P_h]) + (c[:, P_d] + d[:, P_a]))`` for the group of four.
+    ``mirrored_actions``: one array, or one per map (:func:`mirror_tables`' order);
+    ``action_sources``: each map's motors."""
+    if isinstance(mirrored_actions, np.ndarray):
+        mirrored_actions = [mirrored_actions]
+    if len(mirrored_actions) != len(action_sources):
+        raise ValueError(f"{len(mirrored_actions)} mirrored actions for {len(action_sources)} maps")
     a = np.asarray(actions, np.float32)
-    b = np.asarray(mirrored_actions, np.float32)[:, ACTION_SOURCE]
-    return np.float32(0.5) * (a + b)
+    terms = [np.asarray(m, np.float32)[:, src] for m, src in zip(mirrored_actions, action_sources)]
+    if len(terms) == 1:
+        return np.float32(0.5) * (a + terms[0])
+    if len(terms) == 3:
+        return np.float32(0.25) * ((a + terms[0]) + (terms[1] + terms[2]))
+    raise ValueError(f"{len(terms)} mirrored actions: a symmetry averages over 1 or 3 maps besides the identity")

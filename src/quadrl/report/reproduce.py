@@ -174,7 +174,8 @@ def flight_text(policy: Path, name: str) -> str:
     _, meta = load_policy(policy, name)
     k = IntegralSettings.from_metadata(meta, where=f"policy file {policy}")
     at_rest = "" if k.speed_m_s is None else f" and slower than {k.speed_m_s:g} m/s"
-    mirror = (f"; its network averaged with its mirror image ({meta['symmetry']} symmetry, quadrl.policy.symmetry)"
+    images = {"half-turn": "its mirror image", "half-turn+diagonals": "its three mirror images"}
+    mirror = (f"; its network averaged with {images[meta['symmetry']]} ({meta['symmetry']} symmetry, quadrl.policy.symmetry)"
               if meta.get("symmetry") else "")
     return (f"flown with the position integral (the policy reads the target shifted by the integral of its position "
             f"error, K = {k.gain_per_s:g} /s within {k.radius_m:g} m{at_rest}, clipped at {k.limit_m:g} m; README "
