@@ -122,7 +122,7 @@ def main() -> None:
     from quadrl.deploy.onnx_export import session
     from quadrl.deploy.parity import record_flights
     from quadrl.policy.inputs import ActorInputs
-    from quadrl.policy.symmetry import mirror_rows, symmetric_actions
+    from quadrl.policy.symmetry import averaged_actions
 
     torch.set_num_threads(1)
     name = args.controller
@@ -140,15 +140,13 @@ def main() -> None:
         inputs = ActorInputs(1, 1.0 / 40.0, history=reference.history, integral=integral,
                              settings=reference.integral_settings)
 
+        def network(r):
+            with torch.no_grad():
+                return actor.deterministic(torch.from_numpy(np.ascontiguousarray(r, np.float32))).numpy()
+
         def torch_step(x):  # what LearnedController does per step, without its 128-row blocks
             rows = inputs.rows(x.astype(np.float64) if integral else x)
-            if reference.mirror is not None:
-                rows = np.concatenate([rows, *(mirror_rows(rows, t) for t in reference.mirror)])
-            with torch.no_grad():
-                action = actor.deterministic(torch.from_numpy(np.ascontiguousarray(rows, np.float32))).numpy()
-            if reference.mirror is not None:
-                action = symmetric_actions(action[:1], [action[j + 1 : j + 2] for j in range(len(reference.mirror))],
-                                           [t[2] for t in reference.mirror])
+            action = network(rows) if reference.mirror is None else averaged_actions(network, rows, reference.mirror)
             inputs.acted(action)
             return action
 

@@ -159,7 +159,9 @@ def test_symmetric_actions_sum_in_the_exports_order():
     got = symmetric_actions(a, [b, c, d], [t[2] for t in tables])
     want = np.float32(0.25) * ((a + b[:, tables[0][2]]) + (c[:, tables[1][2]] + d[:, tables[2][2]]))
     assert got.dtype == np.float32 and np.array_equal(got, want)
-    assert np.array_equal(symmetric_actions(a, b), np.float32(0.5) * (a + b[:, ACTION_SOURCE]))
+    assert np.array_equal(symmetric_actions(a, [b], [ACTION_SOURCE]), np.float32(0.5) * (a + b[:, ACTION_SOURCE]))
+    with pytest.raises(ValueError, match=r"element = 'quarter-turn' must be one of \['half-turn', 'diagonal', 'anti-diagonal'\]"):
+        mirror_table(8, "quarter-turn")
     with pytest.raises(ValueError, match="2 mirrored actions for 3 maps"):
         symmetric_actions(a, [b, c], [t[2] for t in tables])
     with pytest.raises(ValueError, match="must be one of"):

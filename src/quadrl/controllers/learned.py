@@ -29,7 +29,7 @@ from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
 from quadrl.policy.inputs import ActorInputs
 from quadrl.policy.integral import IntegralSettings, PositionIntegral
-from quadrl.policy.symmetry import mirror_rows, mirror_tables, symmetric_actions, symmetry_from_metadata
+from quadrl.policy.symmetry import averaged_actions, mirror_tables, symmetry_from_metadata
 
 PAPER_LEARNED = ("fully-learned", "fixed", "cascade")
 """The paper's three learned controllers [paper 3.1]."""
@@ -145,11 +145,7 @@ class LearnedController:
             return blocked_deterministic(self.actor, rows)
         # One pass over the rows and their mirror images together: a row's action does not depend
         # on its block (INFERENCE_BLOCK), and one vehicle then pays for one 128-row block, not two or four.
-        n = len(rows)
-        rows = np.asarray(rows, np.float32)
-        every = blocked_deterministic(self.actor, np.concatenate([rows, *(mirror_rows(rows, t) for t in self.mirror)]))
-        mirrored = [every[n * (j + 1) : n * (j + 2)] for j in range(len(self.mirror))]
-        return symmetric_actions(every[:n], mirrored, [t[2] for t in self.mirror])
+        return averaged_actions(lambda x: blocked_deterministic(self.actor, x), rows, self.mirror)
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         obs = check_observations(obs, self.n, self.name)

@@ -70,6 +70,7 @@ ACTION_SOURCE = np.array([2, 3, 0, 1], np.int64)
 plus frame, motor 1 on +y, 2 on -x, 3 on -y, 4 on +x; 1 and 3 spin alike]."""
 
 DIAGONAL_OBS_SOURCE = np.array([1, 0, 2, 3, 5, 4, 7, 6, 8, 10, 9, 11], np.int64)
+"""The reflection in x = y on one observation: the entry each mirrored entry reads (sign below) [derived]."""
 DIAGONAL_OBS_SIGN = np.array([1, 1, 1, -1, -1, -1, 1, 1, 1, -1, -1, -1], np.float32)
 """The reflection in x = y on one observation: mirrored entry ``k`` is ``DIAGONAL_OBS_SIGN[k] *
 obs[DIAGONAL_OBS_SOURCE[k]]`` [derived: e_x <-> e_y, u <-> v, roll <-> -pitch, rates ``(-q, -p, -r)``,
@@ -78,20 +79,19 @@ DIAGONAL_ACTION_SOURCE = np.array([3, 2, 1, 0], np.int64)
 """The reflection's motors: 1 <-> 4, 2 <-> 3 [derived: neighbours spin opposite ways, as a reflection needs]."""
 
 
-def _element(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(obs_source, obs_sign, action_source)`` of one map on one observation and one action."""
-    if name == "half-turn":
-        return np.arange(12, dtype=np.int64), OBS_SIGN, ACTION_SOURCE
-    if name == "diagonal":
-        return DIAGONAL_OBS_SOURCE, DIAGONAL_OBS_SIGN, DIAGONAL_ACTION_SOURCE
-    if name == "anti-diagonal":  # the half turn after the diagonal reflection (they commute)
-        return DIAGONAL_OBS_SOURCE, DIAGONAL_OBS_SIGN * OBS_SIGN[DIAGONAL_OBS_SOURCE], ACTION_SOURCE[DIAGONAL_ACTION_SOURCE]
-    raise ValueError(f"symmetry element = {name!r} must be one of ['half-turn', 'diagonal', 'anti-diagonal']")
-
+MAPS: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = {
+    "half-turn": (np.arange(OBS_WIDTH, dtype=np.int64), OBS_SIGN, ACTION_SOURCE),
+    "diagonal": (DIAGONAL_OBS_SOURCE, DIAGONAL_OBS_SIGN, DIAGONAL_ACTION_SOURCE),
+    # the half turn after the diagonal reflection (they commute)
+    "anti-diagonal": (DIAGONAL_OBS_SOURCE, DIAGONAL_OBS_SIGN * OBS_SIGN[DIAGONAL_OBS_SOURCE], ACTION_SOURCE[DIAGONAL_ACTION_SOURCE]),
+}
+"""Each map other than the identity as ``(obs_source, obs_sign, action_source)`` on one observation
+and one action [derived: the constants above]."""
 
 ELEMENTS = {HALF_TURN: ("half-turn",), HALF_TURN_AND_DIAGONALS: ("half-turn", "diagonal", "anti-diagonal")}
 """The maps other than the identity each symmetry averages over, in the order the four-term sum
-pairs them: ``(identity + half turn) + (diagonal + anti-diagonal)``."""
+pairs them: ``(identity + half turn) + (diagonal + anti-diagonal)`` [derived: the group the
+half turn and the reflection in x = y generate]."""
 
 
 SYMMETRIC_CONTROLLERS = ("fully-learned", "fixed", "adaptive")
@@ -118,7 +118,9 @@ def mirror_table(history: int | None, element: str = "half-turn") -> tuple[np.nd
     ``sign[k] * row[source[k]]``. ``history``: the adaptive window (:mod:`quadrl.policy.history`'s
     layout), None for the 12 values of the paper's policies; ``element``: ``"half-turn"``,
     ``"diagonal"`` or ``"anti-diagonal"``."""
-    obs_source, obs_sign, action_source = _element(element)
+    if element not in MAPS:
+        raise ValueError(f"element = {element!r} must be one of {list(MAPS)}")
+    obs_source, obs_sign, action_source = MAPS[element]
     if history is None:
         return obs_source.copy(), obs_sign.copy()
     k = int(history)
@@ -141,7 +143,7 @@ def mirror_tables(symmetry: str, history: int | None) -> list[tuple[np.ndarray, 
     the network's action on the mirrored row (mirrored action ``k`` is its ``action_source[k]``)."""
     if symmetry not in ELEMENTS:
         raise ValueError(f"symmetry = {symmetry!r} must be one of {list(SYMMETRIES)}")
-    return [(*mirror_table(history, name), _element(name)[2].copy()) for name in ELEMENTS[symmetry]]
+    return [(*mirror_table(history, name), MAPS[name][2].copy()) for name in ELEMENTS[symmetry]]
 
 
 def mirror_rows(rows: np.ndarray, table: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -151,14 +153,12 @@ def mirror_rows(rows: np.ndarray, table: tuple[np.ndarray, ...]) -> np.ndarray:
     return np.asarray(rows, np.float32)[:, source] * sign
 
 
-def symmetric_actions(actions: np.ndarray, mirrored_actions, action_sources=(ACTION_SOURCE,)) -> np.ndarray:
+def symmetric_actions(actions: np.ndarray, mirrored_actions: list, action_sources: list) -> np.ndarray:
     """The average of the network's actions on the rows and, relabelled, on their mirror images, in
     float32 in the order the exports compute it: ``0.5 * (a + b[:, P])`` for the half turn,
     ``0.25 * ((a + b[:, P_h]) + (c[:, P_d] + d[:, P_a]))`` for the group of four.
-    ``mirrored_actions``: one array, or one per map (:func:`mirror_tables`' order);
-    ``action_sources``: each map's motors."""
-    if isinstance(mirrored_actions, np.ndarray):
-        mirrored_actions = [mirrored_actions]
+    ``mirrored_actions``: one array per map (:func:`mirror_tables`' order); ``action_sources``:
+    each map's motors."""
     if len(mirrored_actions) != len(action_sources):
         raise ValueError(f"{len(mirrored_actions)} mirrored actions for {len(action_sources)} maps")
     a = np.asarray(actions, np.float32)
@@ -168,3 +168,14 @@ def symmetric_actions(actions: np.ndarray, mirrored_actions, action_sources=(ACT
     if len(terms) == 3:
         return np.float32(0.25) * ((a + terms[0]) + (terms[1] + terms[2]))
     raise ValueError(f"{len(terms)} mirrored actions: a symmetry averages over 1 or 3 maps besides the identity")
+
+
+def averaged_actions(network, rows: np.ndarray, tables: list) -> np.ndarray:
+    """The network averaged over its mirror images: ``network`` (float32 rows ``(M, W)`` -> actions
+    ``(M, 4)``) run once on the rows and their images under each of ``tables``
+    (:func:`mirror_tables`) stacked, then :func:`symmetric_actions`."""
+    rows = np.asarray(rows, np.float32)
+    n = len(rows)
+    every = network(np.concatenate([rows, *(mirror_rows(rows, t) for t in tables)]))
+    return symmetric_actions(every[:n], [every[n * (j + 1) : n * (j + 2)] for j in range(len(tables))],
+                             [t[2] for t in tables])

@@ -174,9 +174,13 @@ def flight_text(policy: Path, name: str) -> str:
     _, meta = load_policy(policy, name)
     k = IntegralSettings.from_metadata(meta, where=f"policy file {policy}")
     at_rest = "" if k.speed_m_s is None else f" and slower than {k.speed_m_s:g} m/s"
-    images = {"half-turn": "its mirror image", "half-turn+diagonals": "its three mirror images"}
-    mirror = (f"; its network averaged with {images[meta['symmetry']]} ({meta['symmetry']} symmetry, quadrl.policy.symmetry)"
-              if meta.get("symmetry") else "")
+    mirror = ""
+    if meta.get("symmetry"):
+        from quadrl.policy.symmetry import ELEMENTS
+
+        images = len(ELEMENTS[meta["symmetry"]])
+        words = "its mirror image" if images == 1 else f"its {('two', 'three')[images - 2]} mirror images"
+        mirror = f"; its network averaged with {words} ({meta['symmetry']} symmetry, quadrl.policy.symmetry)"
     return (f"flown with the position integral (the policy reads the target shifted by the integral of its position "
             f"error, K = {k.gain_per_s:g} /s within {k.radius_m:g} m{at_rest}, clipped at {k.limit_m:g} m; README "
             f"deviation 20), which removes the static policy's steady-state offset{mirror}; `quadrl evaluate "
