@@ -1,6 +1,8 @@
 """The adaptive controller (issue 13): its history window, its training course and distribution,
 its learner with privileged critics, and the controller that flies it."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -747,3 +749,32 @@ def test_the_rate_penalty_charges_body_rates_only_near_the_target():
 def test_a_bad_arrival_bonus_is_one_line(value):
     with pytest.raises(ValueError, match=r"adaptive config: arrival_bonus = .* must be a number in \[0, 10\]"):
         AdaptiveConfig(arrival_bonus=value)
+
+
+def test_training_the_averaged_controller_resumes_exactly_and_ships_its_symmetry(tmp_path):
+    """``AdaptiveConfig.symmetry``: the learner's policy is the network averaged over the group
+    (collection, targets, loss, the warm start's anchor), a resumed run ends with the same bits, and
+    the policy file asks to be flown averaged; the controller's action is the learner's
+    deterministic one on the same rows. A bad name is one line."""
+    from quadrl import controllers
+    from quadrl.policy.actor import SymmetricActor
+
+    averaged = AdaptiveConfig(history=3, leg_s=1.0, symmetry="half-turn+diagonals")
+    train(TrainConfig("adaptive", TINY, seed=1, test_every=3, checkpoint_every=2, adaptive=SHORT), tmp_path / "p", progress=False)
+    warm = TrainConfig("adaptive", replace(TINY, prior_weight=0.3), seed=1, test_every=3, checkpoint_every=2, adaptive=averaged,
+                       init_policy=str(tmp_path / "p" / "policy.safetensors"))
+    whole = train(warm, tmp_path / "a", progress=False)
+    train(warm, tmp_path / "b", progress=False, stop_after_episodes=3)
+    resumed = train(warm, tmp_path / "b", resume=True, progress=False)
+    assert isinstance(whole.agent.policy, SymmetricActor) and isinstance(resumed.agent.prior, SymmetricActor)
+    for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
+        assert torch.equal(a, b)
+
+    c = controllers.load("adaptive", policy=tmp_path / "a" / "policy.safetensors", integral=False)
+    assert c.symmetry == "half-turn+diagonals" and c.metadata["adaptive"]["symmetry"] == "half-turn+diagonals"
+    rows = np.random.default_rng(0).normal(0, 0.3, (5, averaged.input_width)).astype(np.float32)
+    with torch.no_grad():
+        learner = whole.agent.policy.deterministic(torch.from_numpy(rows)).numpy()
+    np.testing.assert_allclose(c.actions(rows), learner, atol=2e-6)
+    with pytest.raises(ValueError, match="symmetry = 'mirror' must be one of"):
+        AdaptiveConfig(symmetry="mirror")

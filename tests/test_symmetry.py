@@ -252,3 +252,42 @@ def test_a_symmetric_fully_learned_policy_exports_too(tmp_path, integral, symmet
     # The averaged actions are not the network's: the mirror is in the file.
     plain, _ = replay(LearnedController("fully-learned", integral=integral), obs, DT)
     assert np.abs(plain - expected).max() > 1e-3
+
+
+@pytest.mark.parametrize("symmetry", ["half-turn", "half-turn+diagonals"])
+def test_the_learners_averaged_actor_is_the_flown_average(symmetry):
+    """:class:`SymmetricActor` (what a run with ``AdaptiveConfig.symmetry`` trains): its
+    deterministic action is :func:`averaged_actions` of the network, the controller's, to float
+    rounding; it respects every map of the group bit for bit; its sample is the images' samples
+    averaged, with the images' mean log-probability, and the gradient reaches the actor."""
+    import torch
+
+    from quadrl.policy.actor import Actor, SymmetricActor
+    from quadrl.policy.symmetry import averaged_actions
+
+    torch.manual_seed(0)
+    history = 3
+    tables = mirror_tables(symmetry, history)
+    actor = Actor(input_width(history), 4, (32, 32))
+    averaged = SymmetricActor(actor, tables)
+    rows = np.random.default_rng(1).normal(0, 0.5, (7, input_width(history))).astype(np.float32)
+    with torch.no_grad():
+        got = averaged.deterministic(torch.from_numpy(rows)).numpy()
+        flown = averaged_actions(lambda x: actor.deterministic(torch.from_numpy(x)).numpy(), rows, tables)
+        np.testing.assert_allclose(got, flown, atol=1e-6)
+        for source, sign, action_source in tables:
+            image = averaged.deterministic(torch.from_numpy(mirror_rows(rows, (source, sign)))).numpy()
+            np.testing.assert_array_equal(image, got[:, action_source])
+
+    torch.manual_seed(5)
+    action, log_prob = averaged.sample(torch.from_numpy(rows))
+    torch.manual_seed(5)
+    each, each_log_prob = actor.sample(averaged.images(torch.from_numpy(rows)))
+    parts = each.chunk(1 + len(tables))
+    terms = [parts[0], *(m[:, t[2]] for m, t in zip(parts[1:], tables))]
+    np.testing.assert_allclose(action.detach().numpy(), torch.stack(terms).mean(0).detach().numpy(), atol=1e-6)
+    np.testing.assert_allclose(log_prob.detach().numpy(), each_log_prob.view(1 + len(tables), -1).mean(0).detach().numpy(), atol=1e-5)
+    (action.sum() + log_prob.sum()).backward()
+    assert actor.mean.weight.grad is not None and actor.mean.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="2 mirror maps"):
+        SymmetricActor(actor, tables[:1] * 2)

@@ -21,7 +21,7 @@ from quadrl.envs.gym_envs import QuadrotorVectorEnv
 from quadrl.envs.tasks import near_target_rate_rms, steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import check_history, input_width
-from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table
+from quadrl.policy.symmetry import ACTION_SOURCE, SYMMETRIES, mirror_table
 from quadrl.sim.vehicle import GRAVITY, MAX_RPM
 
 PRIVILEGED_WIDTH = 18
@@ -174,6 +174,12 @@ class AdaptiveConfig:
     :func:`mirror_half`): every minibatch has a random half of its transitions mirrored, the
     actor's rows, the actions and the critics' truth, so that the network learns the symmetry
     the shipped controller is averaged over. False [chosen: as round 4 was trained]."""
+    symmetry: str | None = None
+    """Train the controller that flies: the policy SAC collects with and optimizes is the network
+    averaged over this symmetry's maps (``"half-turn"`` or ``"half-turn+diagonals"``,
+    :class:`~quadrl.policy.actor.SymmetricActor`), and the finished policy file asks to be flown
+    so. None [chosen: as every run before round 13 was trained]: the network alone, its average
+    taken in flight only, where the network's images need not agree."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -187,6 +193,8 @@ class AdaptiveConfig:
         final = self.survival_bonus_final
         if final is not None and (isinstance(final, bool) or not isinstance(final, (int, float)) or not (math.isfinite(final) and 0.0 <= final <= 10.0)):
             raise ValueError(f"adaptive config: survival_bonus_final = {final!r} must be null or a number in [0, 10]")
+        if self.symmetry is not None and self.symmetry not in SYMMETRIES:
+            raise ValueError(f"adaptive config: symmetry = {self.symmetry!r} must be one of {list(SYMMETRIES)} or null")
         for name in ("integral", "balanced_lift", "mirror"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from quadrl.policy.actor import Actor, mlp
+from quadrl.policy.actor import Actor, SymmetricActor, mlp
 
 
 @dataclass(frozen=True)
@@ -283,15 +283,21 @@ class SAC:
     """Networks, optimizers and temperature of one learner, and its gradient step."""
 
     def __init__(self, config: SACConfig, obs_dim: int = 12, act_dim: int = 4, seed: int = 0,
-                 device: str | torch.device | None = "cpu", privileged_dim: int = 0):
+                 device: str | torch.device | None = "cpu", privileged_dim: int = 0, symmetry_tables: list | None = None):
         """``privileged_dim``: columns the critics read beside the actor's input (asymmetric
         actor-critic: the truth a simulator knows and a flight controller does not); the batches
-        then carry ``privileged`` and ``next_privileged``."""
+        then carry ``privileged`` and ``next_privileged``. ``symmetry_tables``: the mirror maps
+        (:func:`quadrl.policy.symmetry.mirror_tables`) the policy is the actor averaged over, in
+        collection, in the critics' targets, in the actor's loss and its anchor
+        (:class:`~quadrl.policy.actor.SymmetricActor`); None: the actor itself."""
         self.config = config
         self.privileged_dim = int(privileged_dim)
         self.device = resolve_device(device)
         torch.manual_seed(seed)
         self.actor = Actor(obs_dim, act_dim, config.hidden).to(self.device)
+        self.symmetry_tables = symmetry_tables
+        self.policy = self._policy_of(self.actor)
+        """What acts and what the losses differentiate: the actor, or the actor averaged over the maps."""
         self.critics = TwinCritic(obs_dim + self.privileged_dim, act_dim, config.hidden).to(self.device)
         self.targets = TwinCritic(obs_dim + self.privileged_dim, act_dim, config.hidden).to(self.device)
         self.targets.load_state_dict(self.critics.state_dict())
@@ -300,14 +306,20 @@ class SAC:
         self.actor_opt = _adam(self.actor.parameters(), config.actor_lr)
         self.critic_opt = _adam(self.critics.parameters(), config.critic_lr)
         self.alpha_opt = _adam([self.log_alpha], config.alpha_lr)
-        self.prior: Actor | None = None
-        """The actor a warm start began from, fixed (:meth:`set_prior`); None: no anchor."""
+        self.prior: Actor | SymmetricActor | None = None
+        """The policy a warm start began from, fixed (:meth:`set_prior`); None: no anchor."""
+
+    def _policy_of(self, actor: Actor) -> Actor | SymmetricActor:
+        return actor if self.symmetry_tables is None else SymmetricActor(actor, self.symmetry_tables).to(self.device)
 
     def set_prior(self, state_dict: dict[str, torch.Tensor]) -> None:
         """Fix the actor of these tensors as the anchor of ``config.prior_weight``."""
-        self.prior = Actor(self.actor.body[0].in_features, self.actor.mean.out_features, self.config.hidden).to(self.device)
-        self.prior.load_state_dict(state_dict)
-        self.prior.requires_grad_(False)
+        prior = Actor(self.actor.body[0].in_features, self.actor.mean.out_features, self.config.hidden).to(self.device)
+        prior.load_state_dict(state_dict)
+        prior.requires_grad_(False)
+        self.prior_actor = prior
+        """The anchor's actor tensors (what a checkpoint keeps)."""
+        self.prior = self._policy_of(prior)
 
     @property
     def alpha(self) -> float:
@@ -325,7 +337,7 @@ class SAC:
             if self.privileged_dim else (obs, nxt)
         alpha = self.log_alpha.detach().exp()
         with torch.no_grad():
-            next_act, next_logp = self.actor.sample(nxt)
+            next_act, next_logp = self.policy.sample(nxt)
             next_q = self.targets(next_seen, next_act).min(dim=0).values  # the smaller target critic
             # Truncated episodes bootstrap: only a true termination stops the return.
             # A transition of its own control rate brings its own discount (the same per second).
@@ -342,14 +354,14 @@ class SAC:
             critic, log_alpha = torch.stack([critic_loss.detach(), self.log_alpha.detach()]).tolist()
             return {"critic_loss": critic, "actor_loss": float("nan"), "alpha": math.exp(log_alpha), "entropy": float("nan")}
 
-        new_act, logp = self.actor.sample(obs)
+        new_act, logp = self.policy.sample(obs)
         # The actor's gradient flows through the (just updated) critics to the actions only.
         q_new = self.critics(seen, new_act, frozen=True).min(dim=0).values
         actor_loss = (alpha * logp - q_new).mean()
         if self.prior is not None and c.prior_weight > 0.0:
             with torch.no_grad():
                 anchor = self.prior.deterministic(obs)
-            distance = (self.actor.deterministic(obs) - anchor).square().mean()
+            distance = (self.policy.deterministic(obs) - anchor).square().mean()
             actor_loss = actor_loss + c.prior_weight * q_new.detach().abs().mean() * distance
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -369,5 +381,5 @@ class SAC:
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         t = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        action = self.actor.deterministic(t) if deterministic else self.actor.sample(t)[0]
+        action = self.policy.deterministic(t) if deterministic else self.policy.sample(t)[0]
         return action.cpu().numpy()

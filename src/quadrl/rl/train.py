@@ -31,6 +31,7 @@ from quadrl.envs.observation import E_POS
 from quadrl.envs.wrappers import VelocityCommandVectorEnv
 from quadrl.io import ViewReader, atomic_write_checked, file_sha256, read_checked, write_csv
 from quadrl.policy.file import save_policy
+from quadrl.policy.symmetry import mirror_tables
 from quadrl.rl import state_tree
 from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half
 from quadrl.rl.sac import SAC, ReplayBuffer, SACConfig
@@ -197,7 +198,9 @@ def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *,
         env = make_env(config.controller, c.num_envs, velocity_gains=config.velocity_gains)
         width, privileged = 12, 0
     obs, _ = env.reset(seed=config.seed)
-    agent = SAC(c, obs_dim=width, seed=config.seed, device=device, privileged_dim=privileged)
+    symmetry = config.adaptive.symmetry if config.adaptive is not None else None
+    tables = mirror_tables(symmetry, config.adaptive.history) if symmetry is not None else None
+    agent = SAC(c, obs_dim=width, seed=config.seed, device=device, privileged_dim=privileged, symmetry_tables=tables)
     record = None
     if config.init_policy is not None and warm_start:
         tensors, record = warm_start_actor(config, width)
@@ -362,6 +365,8 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             "hidden": list(c.hidden), "controller": config.controller, "preset": c.preset, "seed": config.seed,
             "episodes": state.episodes, "wall_time_s": state.wall_time_s, "velocity_gains": velocity_gains_of(state.env),
             **({"history": config.adaptive.history, "adaptive": config.adaptive.to_dict()} if config.adaptive is not None else {}),
+            # trained averaged, so flown averaged
+            **({"symmetry": config.adaptive.symmetry} if config.adaptive is not None and config.adaptive.symmetry else {}),
             **({"warm_start": state.warm_start} if state.warm_start is not None else {})})
     return state
 
@@ -450,7 +455,7 @@ def save_checkpoint(path: Path, state: TrainState, config: TrainConfig) -> None:
         "env": state_tree.capture(state.env),
         "rest": state_tree.capture({k: getattr(state, k) for k in _REST}),
         "warm_start": state_tree.capture(state.warm_start),
-        **({"prior": agent.prior.state_dict()} if agent.prior is not None else {}),
+        **({"prior": agent.prior_actor.state_dict()} if agent.prior is not None else {}),
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
