@@ -308,6 +308,8 @@ class SAC:
         self.alpha_opt = _adam([self.log_alpha], config.alpha_lr)
         self.prior: Actor | SymmetricActor | None = None
         """The policy a warm start began from, fixed (:meth:`set_prior`); None: no anchor."""
+        self.prior_actor: Actor | None = None
+        """The anchor's actor tensors, what a checkpoint keeps (:meth:`set_prior`)."""
 
     def _policy_of(self, actor: Actor) -> Actor | SymmetricActor:
         return actor if self.symmetry_tables is None else SymmetricActor(actor, self.symmetry_tables).to(self.device)
@@ -318,7 +320,6 @@ class SAC:
         prior.load_state_dict(state_dict)
         prior.requires_grad_(False)
         self.prior_actor = prior
-        """The anchor's actor tensors (what a checkpoint keeps)."""
         self.prior = self._policy_of(prior)
 
     @property
