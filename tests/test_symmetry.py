@@ -257,8 +257,8 @@ def test_a_symmetric_fully_learned_policy_exports_too(tmp_path, integral, symmet
 @pytest.mark.parametrize("symmetry", ["half-turn", "half-turn+diagonals"])
 def test_the_learners_averaged_actor_is_the_flown_average(symmetry):
     """:class:`SymmetricActor` (what a run with ``AdaptiveConfig.symmetry`` trains): its
-    deterministic action is :func:`averaged_actions` of the network, the controller's, to float
-    rounding; it respects every map of the group bit for bit; its sample is the images' samples
+    deterministic action is :func:`averaged_actions` of the network, the controller's, bit for
+    bit; it respects every map of the group bit for bit; its sample is the images' samples
     averaged, with the images' mean log-probability, and the gradient reaches the actor."""
     import torch
 
@@ -274,7 +274,7 @@ def test_the_learners_averaged_actor_is_the_flown_average(symmetry):
     with torch.no_grad():
         got = averaged.deterministic(torch.from_numpy(rows)).numpy()
         flown = averaged_actions(lambda x: actor.deterministic(torch.from_numpy(x)).numpy(), rows, tables)
-        np.testing.assert_allclose(got, flown, atol=1e-6)
+        np.testing.assert_array_equal(got, flown)  # the same float32 sums in the same order
         for source, sign, action_source in tables:
             image = averaged.deterministic(torch.from_numpy(mirror_rows(rows, (source, sign)))).numpy()
             np.testing.assert_array_equal(image, got[:, action_source])

@@ -21,7 +21,7 @@ from quadrl.envs.gym_envs import QuadrotorVectorEnv
 from quadrl.envs.tasks import near_target_rate_rms, steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import check_history, input_width
-from quadrl.policy.symmetry import ACTION_SOURCE, SYMMETRIES, mirror_table
+from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table, symmetry_from_metadata
 from quadrl.sim.vehicle import GRAVITY, MAX_RPM
 
 PRIVILEGED_WIDTH = 18
@@ -193,8 +193,7 @@ class AdaptiveConfig:
         final = self.survival_bonus_final
         if final is not None and (isinstance(final, bool) or not isinstance(final, (int, float)) or not (math.isfinite(final) and 0.0 <= final <= 10.0)):
             raise ValueError(f"adaptive config: survival_bonus_final = {final!r} must be null or a number in [0, 10]")
-        if self.symmetry is not None and self.symmetry not in SYMMETRIES:
-            raise ValueError(f"adaptive config: symmetry = {self.symmetry!r} must be one of {list(SYMMETRIES)} or null")
+        symmetry_from_metadata({"symmetry": self.symmetry}, "adaptive", where="adaptive config")
         for name in ("integral", "balanced_lift", "mirror"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
