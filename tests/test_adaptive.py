@@ -778,3 +778,101 @@ def test_training_the_averaged_controller_resumes_exactly_and_ships_its_symmetry
     np.testing.assert_allclose(c.actions(rows), learner, atol=2e-6)
     with pytest.raises(ValueError, match="symmetry = 'mirror' must be one of"):
         AdaptiveConfig(symmetry="mirror")
+
+
+# ----------------------------------------------------------------------------- the teacher (round 14)
+def test_the_teacher_teaches_the_paper_vehicles_with_a_weak_motor_and_no_latency():
+    """``taught_rows`` reads the privileged truth: the paper's rate, a motor below 1, no latency, the
+    teacher's noise, motor delay and wind; the same answer from numpy and torch."""
+    from quadrl.rl.adaptive import taught_rows
+
+    priv = np.zeros((9, PRIVILEGED_WIDTH), np.float32)
+    priv[:, 12:16] = 1.0
+    priv[:, 17] = [1.0, 1.0, 0.4, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]  # 40 Hz but for row 2's 100 Hz
+    priv[[0, 2, 3, 4, 5, 6, 7, 8], 13] = 0.5  # a weak motor 2 (row 1 has none)
+    priv[3, 14] = 0.9
+    priv[4, 8] = 0.25  # a latency of one step at 40 Hz
+    priv[5, 6], priv[6, 7], priv[7, 9:11] = 1.5, 0.85, (1.0, 1.0)  # noise 0.15, motor delay 0.85, 0.14 weights of wind
+    priv[8, 6], priv[8, 7], priv[8, 9] = 1.0, 0.8, 1.0  # noise 0.1, delay 0.8, 0.1 weights: the teacher's edge
+    expected = [True, False, False, True, False, False, False, False, True]
+    assert taught_rows(priv, 40.0).tolist() == expected
+    assert taught_rows(torch.from_numpy(priv), 40.0).tolist() == expected
+    calm = {name: {"lo": 0.0, "hi": 0.0, "p": 0.0} for name in ("latency_s", "noise", "motor_delay", "wind", "gust")}
+    env = AdaptiveTrainingEnv(16, AdaptiveConfig(history=2, ranges={"motor_fault": {"lo": 0.5, "hi": 0.5, "p": 1.0}, **calm}))
+    env.set_progress(1.0)
+    env.reset(seed=0)
+    env.step(np.zeros((16, 4), np.float32))
+    # Every vehicle has a weak motor and flies calm; half of them are the paper's, and of those the
+    # ones whose fault set in at the start are taught after the first step (a fault's onset is
+    # drawn within the episode for half the vehicles).
+    paper = env.parts[0][0]
+    from_start = paper.core.effects["motor_fault"].values["onset"] == 0.0
+    assert 0 < from_start.sum() < 8
+    assert taught_rows(env.privileged, 40.0).tolist() == from_start.tolist() + [False] * 8
+
+
+def test_the_teachers_pull_moves_the_actor_to_its_action_on_its_rows_only():
+    """``SAC.set_teacher``: on the teacher's rows the actor's deterministic action goes to the
+    teacher's action on the observation now (the first 12 columns); the other rows keep the anchor."""
+    from quadrl.policy.actor import Actor
+    from quadrl.rl.sac import SAC
+
+    config = replace(TINY, actor_lr=3e-3, critic_lr=1e-4, prior_weight=100.0)
+    width = SHORT.input_width
+    agent = SAC(config, obs_dim=width, seed=0, privileged_dim=PRIVILEGED_WIDTH)
+    torch.manual_seed(5)
+    teacher = Actor(12, 4, (16,))
+    agent.set_prior({k: v.clone() for k, v in agent.actor.state_dict().items()})
+    agent.set_teacher(teacher.state_dict(), (16,), lambda p: p[:, 0] > 0, weight=100.0)
+    rng = np.random.default_rng(0)
+    n = 64
+    obs = torch.from_numpy(rng.normal(0, 0.5, (n, width)).astype(np.float32))
+    priv = torch.zeros(n, PRIVILEGED_WIDTH)
+    priv[: n // 2, 0] = 1.0  # the first half is taught
+    batch = {"obs": obs, "next_obs": obs.clone(), "action": torch.zeros(n, 4), "reward": torch.zeros(n),
+             "terminated": torch.zeros(n), "privileged": priv, "next_privileged": priv.clone()}
+
+    def gaps():
+        with torch.no_grad():
+            mine = agent.actor.deterministic(obs)
+            return ((mine - teacher.deterministic(obs[:, :12])).square().mean(1),
+                    (mine - agent.prior.deterministic(obs)).square().mean(1))
+
+    to_teacher, _ = gaps()
+    for _ in range(200):
+        agent.update(batch)
+    after_teacher, after_prior = gaps()
+    assert after_teacher[: n // 2].mean() < 0.2 * to_teacher[: n // 2].mean()
+    assert after_prior[n // 2:].mean() < 0.2 * after_teacher[n // 2:].mean()
+
+
+def test_training_with_a_teacher_resumes_exactly_and_records_it(tmp_path):
+    """A run taught by a policy file resumes to the same bits (the teacher's tensors travel in the
+    checkpoint) and its policy file names the teacher and its hash; a teacher of another input
+    width, a missing one and a bad weight are one line each."""
+    from quadrl.controllers.learned import shipped_policy_path
+    from quadrl.io import file_sha256
+
+    taught = replace(SHORT, teacher="fully-learned", teacher_weight=3.0,
+                     ranges={"motor_fault": {"lo": 0.4, "hi": 0.9, "p": 1.0}})
+    run = TrainConfig("adaptive", TINY, seed=2, test_every=3, checkpoint_every=2, adaptive=taught)
+    whole = train(run, tmp_path / "a", progress=False)
+    train(run, tmp_path / "b", progress=False, stop_after_episodes=3)
+    resumed = train(run, tmp_path / "b", resume=True, progress=False)
+    assert resumed.agent.teacher is not None
+    for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
+        assert torch.equal(a, b)
+    from quadrl.policy.file import load_policy
+
+    _, meta = load_policy(tmp_path / "a" / "policy.safetensors", "adaptive")
+    assert meta["teacher"] == {"policy": "fully-learned", "sha256": file_sha256(shipped_policy_path("fully-learned")), "weight": 3.0}
+    assert meta["adaptive"]["teacher"] == "fully-learned"
+
+    with pytest.raises(ValueError, match=r"teacher .* reads 61 inputs; a teacher reads SPEC 3's 12-value"):
+        train(replace(run, adaptive=replace(taught, teacher=str(tmp_path / "a" / "policy.safetensors"))), tmp_path / "c", progress=False)
+    with pytest.raises(ValueError, match="adaptive config: teacher: policy file .* does not exist"):
+        train(replace(run, adaptive=replace(taught, teacher=str(tmp_path / "none.safetensors"))), tmp_path / "d", progress=False)
+    with pytest.raises(ValueError, match=r"teacher_weight = -1 must be a number in \[0, 100\]"):
+        AdaptiveConfig(teacher="fully-learned", teacher_weight=-1)
+    with pytest.raises(ValueError, match="teacher = '' must be a policy file"):
+        AdaptiveConfig(teacher="")

@@ -15,7 +15,6 @@ A row's action does not depend on the batch it is computed in: see :data:`INFERE
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +25,7 @@ from quadrl.controllers.gains import PIDGains, gains_from_dict
 from quadrl.controllers.pose_pid import VelocityPID
 from quadrl.controllers.velocity_commands import velocity_to_motors
 from quadrl.policy.actor import Actor
-from quadrl.policy.file import ACT_DIM, SUFFIX, as_policy_path, load_policy
+from quadrl.policy.file import ACT_DIM, as_policy_path, load_policy, shipped_policy_path
 from quadrl.policy.inputs import ActorInputs
 from quadrl.policy.integral import IntegralSettings, PositionIntegral
 from quadrl.policy.symmetry import averaged_actions, mirror_tables, symmetry_from_metadata
@@ -46,10 +45,6 @@ for bit at every batch size (tests/test_batch_determinism.py). 128 is the protoc
 there the blocks cost nothing and give the actions of before; a single vehicle pays for a
 128-row pass (measured on the 2-core CPU, fully-learned: 0.27 ms per step at batch 128 before
 and after; 0.1 ms before, 0.3 ms after at batch 1)."""
-
-
-def shipped_policy_path(name: str) -> Path:
-    return Path(str(resources.files("quadrl") / "data" / "policies" / f"{name}{SUFFIX}"))
 
 
 def load_actor(path: str | Path, controller: str | None = None) -> tuple[Actor, dict]:

@@ -25,6 +25,7 @@ import json
 import os
 import struct
 import warnings
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,11 @@ ACT_DIM = 4  # [SPEC 3]
 CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
 _MAX_HEADER = 1 << 20
 """A policy's header is a few kB; a longer one is not a policy (and is not read)."""
+
+
+def shipped_policy_path(name: str) -> Path:
+    """Where the shipped policy of controller ``name`` lies in the package (it may not exist)."""
+    return Path(str(resources.files("quadrl") / "data" / "policies" / f"{name}{SUFFIX}"))
 
 EXPECTED = "a policy.safetensors written by `quadrl train` (or a shipped policy)"
 

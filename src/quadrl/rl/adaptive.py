@@ -20,7 +20,7 @@ from quadrl.envs.core import CoreConfig, Failure
 from quadrl.envs.gym_envs import QuadrotorVectorEnv
 from quadrl.envs.tasks import near_target_rate_rms, steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
-from quadrl.policy.history import check_history, input_width
+from quadrl.policy.history import check_history, input_width, period_entry
 from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table, symmetry_from_metadata
 from quadrl.sim.vehicle import GRAVITY, MAX_RPM
 
@@ -181,6 +181,19 @@ class AdaptiveConfig:
     so. None [chosen: as every run before round 13 was trained]: the network alone, its average
     taken in flight only, where the network's images need not agree."""
 
+    teacher: str | None = None
+    """A teacher for the weak motor (round 14): a policy whose actor reads SPEC 3's 12-value
+    observation, a policy file or a shipped controller's name (``"fully-learned"``). On the
+    transitions :func:`taught_rows` picks (the paper's vehicles with a weak motor, no latency and
+    the conditions the teacher flies in, where the fully learned policy flies what this controller
+    does not: docs/adaptive.md, round 14) the actor's deterministic action is pulled toward the
+    teacher's action on the observation now, with ``teacher_weight`` in place of the warm start's
+    anchor on those rows (kickstarting, Schmitt et al. 2018; SAC's own loss stays). None [chosen:
+    as every run before round 14 was trained; round 14's teacher bought the weak motor and cost
+    the latency and slow-motor flights, so the shipped file was trained without one]."""
+    teacher_weight: float = 1.0
+    """The teacher's weight, scaled by the critics' magnitude as the anchor's (``SACConfig.prior_weight``)."""
+
     def __post_init__(self):
         check_history(self.history)
         for name, lo, hi in (("paper_hz", 1.0, 1000.0), ("agile_hz", 1.0, 1000.0), ("agile_share", 0.0, 1.0),
@@ -194,6 +207,12 @@ class AdaptiveConfig:
         if final is not None and (isinstance(final, bool) or not isinstance(final, (int, float)) or not (math.isfinite(final) and 0.0 <= final <= 10.0)):
             raise ValueError(f"adaptive config: survival_bonus_final = {final!r} must be null or a number in [0, 10]")
         symmetry_from_metadata({"symmetry": self.symmetry}, "adaptive", where="adaptive config")
+        if self.teacher is not None and (not isinstance(self.teacher, str) or not self.teacher.strip()):
+            raise ValueError(f"adaptive config: teacher = {self.teacher!r} must be a policy file or a shipped "
+                             "controller's name (\"fully-learned\"), or null")
+        weight = self.teacher_weight
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
+            raise ValueError(f"adaptive config: teacher_weight = {weight!r} must be a number in [0, 100]")
         for name in ("integral", "balanced_lift", "mirror"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
@@ -284,6 +303,31 @@ def privileged_features(core) -> np.ndarray:
     out[:, 16] = v.hover_rpm / cap
     out[:, 17] = core.dt / 0.025
     return out
+
+
+TEACHER_COMPETENCE = {"noise": 0.1, "motor_delay": 0.8, "external_force": 0.1}
+"""The conditions a teacher's rows keep to besides a weak motor and no latency: sensor noise (std),
+motor delay (beta at 40 Hz) and the external force now (in weights) at most these [chosen: where
+the fully learned policy, the teacher, still flies >= 75% of the stress suite's tests at seed 1
+(noise 0.1: 96%, motor delay 0.8: 87%, wind 0.1: 75%); taught in noisier, slower or windier flights as well,
+the controller took the teacher's style there and lost the stress suite's latency, noise, delay and
+wind ladders (docs/adaptive.md, round 14)]."""
+
+
+def taught_rows(privileged, paper_hz: float):
+    """``(B,)`` bool: the transitions :attr:`AdaptiveConfig.teacher` teaches, read from their
+    privileged truth (:func:`privileged_features`, numpy or torch): the paper's vehicles (the
+    period column at ``paper_hz``), a motor weaker than 1 now, no latency, and noise, motor delay
+    and external force within :data:`TEACHER_COMPETENCE`."""
+    period = privileged[:, 17]
+    paper = abs(period - float(period_entry(1.0 / paper_hz))) < 1e-4
+    weak = privileged[:, 12:16].min(1)
+    weak = weak.values if hasattr(weak, "values") else weak
+    force = privileged[:, 9:12] / 10.0
+    force = (force * force).sum(1) ** 0.5
+    calm = ((privileged[:, 6] / 10.0 <= TEACHER_COMPETENCE["noise"] + 1e-6) & (privileged[:, 7] <= TEACHER_COMPETENCE["motor_delay"])
+            & (force <= TEACHER_COMPETENCE["external_force"]))
+    return paper & (weak < 1.0) & (privileged[:, 8] == 0.0) & calm
 
 
 def privileged_mirror() -> tuple[np.ndarray, np.ndarray]:

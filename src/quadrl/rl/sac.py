@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from quadrl.policy.actor import Actor, SymmetricActor, mlp
+from quadrl.policy.history import OBS_WIDTH
 
 
 @dataclass(frozen=True)
@@ -310,6 +311,11 @@ class SAC:
         """The policy a warm start began from, fixed (:meth:`set_prior`); None: no anchor."""
         self.prior_actor: Actor | None = None
         """The anchor's actor tensors, what a checkpoint keeps (:meth:`set_prior`)."""
+        self.teacher: Actor | None = None
+        """A teacher of some transitions (:meth:`set_teacher`); None: none."""
+        self.teacher_hidden: tuple[int, ...] = ()
+        self.teacher_rows = None
+        self.teacher_weight = 0.0
 
     def _policy_of(self, actor: Actor) -> Actor | SymmetricActor:
         return actor if self.symmetry_tables is None else SymmetricActor(actor, self.symmetry_tables).to(self.device)
@@ -321,6 +327,16 @@ class SAC:
         prior.requires_grad_(False)
         self.prior_actor = prior
         self.prior = self._policy_of(prior)
+
+    def set_teacher(self, state_dict: dict[str, torch.Tensor], hidden: tuple[int, ...], rows, weight: float) -> None:
+        """Fix the actor of these tensors (reading the 12-value observation, the first columns of
+        this actor's input) as the teacher of the transitions ``rows(privileged) -> (B,) bool``
+        picks: there the actor's loss pulls its deterministic action toward the teacher's with
+        ``weight`` (scaled as the anchor), in place of the anchor."""
+        teacher = Actor(OBS_WIDTH, self.actor.mean.out_features, tuple(hidden)).to(self.device)
+        teacher.load_state_dict(state_dict)
+        teacher.requires_grad_(False)
+        self.teacher, self.teacher_hidden, self.teacher_rows, self.teacher_weight = teacher, tuple(hidden), rows, float(weight)
 
     @property
     def alpha(self) -> float:
@@ -359,7 +375,19 @@ class SAC:
         # The actor's gradient flows through the (just updated) critics to the actions only.
         q_new = self.critics(seen, new_act, frozen=True).min(dim=0).values
         actor_loss = (alpha * logp - q_new).mean()
-        if self.prior is not None and c.prior_weight > 0.0:
+        anchored = self.prior is not None and c.prior_weight > 0.0
+        if self.teacher is not None:
+            # Per row, the squared distance of the deterministic action from its anchor's, weighted
+            # prior_weight, or teacher_weight on the teacher's rows (their anchor the teacher's action).
+            with torch.no_grad():
+                anchor = self.prior.deterministic(obs) if anchored else torch.zeros_like(new_act)
+                weight = torch.full((len(obs),), c.prior_weight if anchored else 0.0, device=obs.device)
+                taught = self.teacher_rows(batch["privileged"])
+                anchor = torch.where(taught[:, None], self.teacher.deterministic(obs[:, :OBS_WIDTH]), anchor)
+                weight = torch.where(taught, self.teacher_weight, weight)
+            distance = (weight * (self.policy.deterministic(obs) - anchor).square().mean(dim=1)).mean()
+            actor_loss = actor_loss + q_new.detach().abs().mean() * distance
+        elif anchored:
             with torch.no_grad():
                 anchor = self.prior.deterministic(obs)
             distance = (self.policy.deterministic(obs) - anchor).square().mean()

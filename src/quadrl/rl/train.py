@@ -31,9 +31,10 @@ from quadrl.envs.observation import E_POS
 from quadrl.envs.wrappers import VelocityCommandVectorEnv
 from quadrl.io import ViewReader, atomic_write_checked, file_sha256, read_checked, write_csv
 from quadrl.policy.file import save_policy
+from quadrl.policy.history import OBS_WIDTH
 from quadrl.policy.symmetry import mirror_tables
 from quadrl.rl import state_tree
-from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half
+from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half, taught_rows
 from quadrl.rl.sac import SAC, ReplayBuffer, SACConfig
 
 CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
@@ -143,6 +144,8 @@ class TrainState:
     """What the run started from (``TrainConfig.init_policy``): the policy's file name and SHA-256
     as read at the start, the critic warm-up, the starting temperature and the anchor's weight;
     None: a random actor."""
+    teacher: dict | None = None
+    """What taught the run (``AdaptiveConfig.teacher``): its name, SHA-256 and weight; None: nothing."""
 
 
 def set_threads(threads: int | None = None) -> int:
@@ -186,6 +189,30 @@ def warm_start_actor(config: TrainConfig, width: int) -> tuple[dict[str, torch.T
     return state, record
 
 
+def teacher_actor(config: TrainConfig) -> tuple[dict[str, torch.Tensor], tuple[int, ...], dict]:
+    """The actor tensors and hidden sizes of ``config.adaptive.teacher`` (a policy file, or a
+    shipped controller's name), checked to read the 12-value observation, and the record of it
+    the run's policy file keeps. ``ValueError`` (one line naming the file and what to do) otherwise."""
+    from quadrl.policy.file import load_policy, shipped_policy_path
+
+    name = config.adaptive.teacher
+    path = shipped_policy_path(name) if name in CONTROLLERS else Path(name)
+    try:
+        state, meta = load_policy(path)
+    except ValueError as err:
+        raise ValueError(f"adaptive config: teacher: {err}") from None
+    if meta["obs_dim"] != OBS_WIDTH:
+        raise ValueError(f"adaptive config: teacher {path} reads {meta['obs_dim']} inputs; a teacher reads SPEC 3's "
+                         f"{OBS_WIDTH}-value observation (a fully-learned or fixed policy)")
+    record = {"policy": name, "sha256": file_sha256(path), "weight": config.adaptive.teacher_weight}
+    return state, tuple(meta["hidden"]), record
+
+
+def set_teacher(agent: SAC, config: TrainConfig, tensors: dict[str, torch.Tensor], hidden) -> None:
+    paper_hz = config.adaptive.paper_hz
+    agent.set_teacher(tensors, tuple(hidden), lambda privileged: taught_rows(privileged, paper_hz), config.adaptive.teacher_weight)
+
+
 def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *, warm_start: bool = True) -> TrainState:
     """A run at its start: the environment reset at the run's seed, a fresh learner (its actor
     from ``config.init_policy`` where one is given and ``warm_start``), an empty buffer."""
@@ -207,8 +234,12 @@ def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *,
         agent.actor.load_state_dict(tensors)
         if c.prior_weight > 0:
             agent.set_prior(tensors)
+    teacher = None
+    if config.adaptive is not None and config.adaptive.teacher is not None and warm_start:
+        tensors, hidden, teacher = teacher_actor(config)
+        set_teacher(agent, config, tensors, hidden)
     return TrainState(
-        agent=agent, warm_start=record,
+        agent=agent, warm_start=record, teacher=teacher,
         buffer=ReplayBuffer(c.buffer_size, width, 4, privileged, discounted=config.adaptive is not None),
         env=env,
         obs=obs,
@@ -367,7 +398,8 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             **({"history": config.adaptive.history, "adaptive": config.adaptive.to_dict()} if config.adaptive is not None else {}),
             # trained averaged, so flown averaged
             **({"symmetry": config.adaptive.symmetry} if config.adaptive is not None and config.adaptive.symmetry else {}),
-            **({"warm_start": state.warm_start} if state.warm_start is not None else {})})
+            **({"warm_start": state.warm_start} if state.warm_start is not None else {}),
+            **({"teacher": state.teacher} if state.teacher is not None else {})})
     return state
 
 
@@ -456,6 +488,8 @@ def save_checkpoint(path: Path, state: TrainState, config: TrainConfig) -> None:
         "rest": state_tree.capture({k: getattr(state, k) for k in _REST}),
         "warm_start": state_tree.capture(state.warm_start),
         **({"prior": agent.prior_actor.state_dict()} if agent.prior is not None else {}),
+        **({"teacher": {"actor": agent.teacher.state_dict(), "hidden": list(agent.teacher_hidden),
+                        "record": state_tree.capture(state.teacher)}} if agent.teacher is not None else {}),
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
@@ -500,6 +534,9 @@ def load_checkpoint(path: Path, device: str | torch.device | None = "cpu") -> tu
         agent.alpha_opt.load_state_dict(payload["alpha_opt"])
         if "prior" in payload:
             agent.set_prior(payload["prior"])
+        if "teacher" in payload:
+            set_teacher(agent, config, payload["teacher"]["actor"], payload["teacher"]["hidden"])
+            state.teacher = state_tree.restore(None, payload["teacher"]["record"])
         torch.set_rng_state(payload["torch_rng"])
         cuda_rng = payload.get("cuda_rng")
         if agent.device.type == "cuda" and cuda_rng is not None and cuda_rng.numel():
