@@ -192,7 +192,8 @@ class AdaptiveConfig:
     as every run before round 14 was trained; round 14's teacher bought the weak motor and cost
     the latency and slow-motor flights, so the shipped file was trained without one]."""
     teacher_weight: float = 1.0
-    """The teacher's weight, scaled by the critics' magnitude as the anchor's (``SACConfig.prior_weight``)."""
+    """The teacher's weight, scaled by the critics' magnitude as the anchor's (``SACConfig.prior_weight``)
+    [chosen: 1, as the anchor's scale; round 14 measured 3, 10 and 30]."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -325,7 +326,7 @@ def taught_rows(privileged, paper_hz: float):
     weak = weak.values if hasattr(weak, "values") else weak
     force = privileged[:, 9:12] / 10.0
     force = (force * force).sum(1) ** 0.5
-    calm = ((privileged[:, 6] / 10.0 <= TEACHER_COMPETENCE["noise"] + 1e-6) & (privileged[:, 7] <= TEACHER_COMPETENCE["motor_delay"])
+    calm = ((privileged[:, 6] / 10.0 <= TEACHER_COMPETENCE["noise"]) & (privileged[:, 7] <= TEACHER_COMPETENCE["motor_delay"])
             & (force <= TEACHER_COMPETENCE["external_force"]))
     return paper & (weak < 1.0) & (privileged[:, 8] == 0.0) & calm
 
