@@ -811,9 +811,8 @@ def test_the_teacher_teaches_the_paper_vehicles_with_a_weak_motor_and_no_latency
     assert taught_rows(env.privileged, 40.0).tolist() == from_start.tolist() + [False] * 8
 
 
-def test_the_teachers_pull_moves_the_actor_to_its_action_on_its_rows_only():
-    """``SAC.set_teacher``: on the teacher's rows the actor's deterministic action goes to the
-    teacher's action on the observation now (the first 12 columns); the other rows keep the anchor."""
+def _taught_agent(n: int):
+    """A small SAC agent anchored to its own start, a random 12-input teacher, and ``n`` observations."""
     from quadrl.policy.actor import Actor
     from quadrl.rl.sac import SAC
 
@@ -823,10 +822,15 @@ def test_the_teachers_pull_moves_the_actor_to_its_action_on_its_rows_only():
     torch.manual_seed(5)
     teacher = Actor(12, 4, (16,))
     agent.set_prior({k: v.clone() for k, v in agent.actor.state_dict().items()})
-    agent.set_teacher(teacher.state_dict(), (16,), lambda p: p[:, 0] > 0, weight=100.0)
     rng = np.random.default_rng(0)
-    n = 64
-    obs = torch.from_numpy(rng.normal(0, 0.5, (n, width)).astype(np.float32))
+    return agent, teacher, torch.from_numpy(rng.normal(0, 0.5, (n, SHORT.input_width)).astype(np.float32))
+
+
+def test_the_teachers_pull_moves_the_actor_to_its_action_on_its_rows_only():
+    """``SAC.set_teacher``: on the teacher's rows the actor's deterministic action goes to the
+    teacher's action on the observation now (the first 12 columns); the other rows keep the anchor."""
+    agent, teacher, obs = _taught_agent(n := 64)
+    agent.set_teacher(teacher.state_dict(), (16,), lambda p: p[:, 0] > 0, weight=100.0)
     priv = torch.zeros(n, PRIVILEGED_WIDTH)
     priv[: n // 2, 0] = 1.0  # the first half is taught
     batch = {"obs": obs, "next_obs": obs.clone(), "action": torch.zeros(n, 4), "reward": torch.zeros(n),
@@ -846,6 +850,45 @@ def test_the_teachers_pull_moves_the_actor_to_its_action_on_its_rows_only():
     assert after_prior[n // 2:].mean() < 0.2 * after_teacher[n // 2:].mean()
 
 
+def test_a_weak_only_teacher_pulls_the_weakened_motors_command_and_a_filtered_one_where_the_critics_prefer_it():
+    """``teacher_channels="weak"``: on a taught row only the command of the motor whose
+    efficiency is below 1 goes to the teacher's, the other three keep the anchor;
+    ``teacher_filter``: a row is taught only where the smaller critic values the teacher's action
+    above the actor's own."""
+    agent, teacher, obs = _taught_agent(n := 64)
+    agent.set_teacher(teacher.state_dict(), (16,), lambda p: p[:, 0] > 0, weight=100.0, weak_only=True)
+    priv = torch.zeros(n, PRIVILEGED_WIDTH)
+    priv[:, 12:16] = 1.0
+    priv[: n // 2, 0] = 1.0  # the first half is taught, motor 1 (or 2, every other row) weakened
+    priv[: n // 2: 2, 13] = 0.5
+    priv[1: n // 2: 2, 14] = 0.4
+    priv[n // 2:, 13] = 0.5  # not taught: the weak motor alone does not teach
+    batch = {"obs": obs, "next_obs": obs.clone(), "action": torch.zeros(n, 4), "reward": torch.zeros(n),
+             "terminated": torch.zeros(n), "privileged": priv, "next_privileged": priv.clone()}
+    weak = priv[:, 12:16] < 1.0
+    weak[n // 2:] = False
+
+    def gaps():
+        with torch.no_grad():
+            mine = agent.actor.deterministic(obs)
+            return (mine - teacher.deterministic(obs[:, :12])).square(), (mine - agent.prior.deterministic(obs)).square()
+
+    to_teacher, _ = gaps()
+    for _ in range(200):
+        agent.update(batch)
+    after_teacher, after_prior = gaps()
+    assert after_teacher[weak].mean() < 0.2 * to_teacher[weak].mean()
+    assert after_prior[~weak].mean() < 0.2 * after_teacher[~weak].mean()
+
+    agent.set_teacher(teacher.state_dict(), (16,), lambda p: p[:, 0] > 0, weight=100.0, filtered=True)
+    seen = torch.cat([obs, priv], -1)
+    taught_action, mine = teacher.deterministic(obs[:, :12]).detach(), agent.actor.deterministic(obs).detach()
+    prefer = agent.critics(seen, taught_action).min(0).values > agent.critics(seen, mine).min(0).values
+    mask = agent.taught_commands(priv, seen, taught_action, mine)
+    assert mask.shape == (n, 4) and torch.equal(mask, (prefer & (priv[:, 0] > 0))[:, None].expand(n, 4))
+    assert 0 < mask[:, 0].sum() < n // 2  # the filter keeps some taught rows and drops others
+
+
 def test_training_with_a_teacher_resumes_exactly_and_records_it(tmp_path):
     """A run taught by a policy file resumes to the same bits (the teacher's tensors travel in the
     checkpoint) and its policy file names the teacher and its hash; a teacher of another input
@@ -853,7 +896,7 @@ def test_training_with_a_teacher_resumes_exactly_and_records_it(tmp_path):
     from quadrl.controllers.learned import shipped_policy_path
     from quadrl.io import file_sha256
 
-    taught = replace(SHORT, teacher="fully-learned", teacher_weight=3.0,
+    taught = replace(SHORT, teacher="fully-learned", teacher_weight=3.0, teacher_channels="weak", teacher_filter=True,
                      ranges={"motor_fault": {"lo": 0.4, "hi": 0.9, "p": 1.0}})
     run = TrainConfig("adaptive", TINY, seed=2, test_every=3, checkpoint_every=2, adaptive=taught)
     whole = train(run, tmp_path / "a", progress=False)
@@ -865,7 +908,8 @@ def test_training_with_a_teacher_resumes_exactly_and_records_it(tmp_path):
     from quadrl.policy.file import load_policy
 
     _, meta = load_policy(tmp_path / "a" / "policy.safetensors", "adaptive")
-    assert meta["teacher"] == {"policy": "fully-learned", "sha256": file_sha256(shipped_policy_path("fully-learned")), "weight": 3.0}
+    assert meta["teacher"] == {"policy": "fully-learned", "sha256": file_sha256(shipped_policy_path("fully-learned")), "weight": 3.0,
+                               "channels": "weak", "filter": True}
     assert meta["adaptive"]["teacher"] == "fully-learned"
 
     with pytest.raises(ValueError, match=r"teacher .* reads 61 inputs; a teacher reads SPEC 3's 12-value"):
@@ -876,3 +920,7 @@ def test_training_with_a_teacher_resumes_exactly_and_records_it(tmp_path):
         AdaptiveConfig(teacher="fully-learned", teacher_weight=-1)
     with pytest.raises(ValueError, match="teacher = '' must be a policy file"):
         AdaptiveConfig(teacher="")
+    with pytest.raises(ValueError, match="teacher_channels = 'one' must be one of 'all', 'weak'"):
+        AdaptiveConfig(teacher="fully-learned", teacher_channels="one")
+    with pytest.raises(ValueError, match="teacher_filter = 'yes' must be true or false"):
+        AdaptiveConfig(teacher="fully-learned", teacher_filter="yes")

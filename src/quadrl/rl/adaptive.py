@@ -91,6 +91,10 @@ def _default_ranges() -> dict[str, Range]:
     }
 
 
+TEACHER_CHANNELS = ("all", "weak")
+"""The values of :attr:`AdaptiveConfig.teacher_channels`."""
+
+
 @dataclass(frozen=True)
 class AdaptiveConfig:
     """What the adaptive controller sees and what it trains on [chosen; recorded in its policy file]."""
@@ -194,6 +198,17 @@ class AdaptiveConfig:
     teacher_weight: float = 1.0
     """The teacher's weight, scaled by the critics' magnitude as the anchor's (``SACConfig.prior_weight``)
     [chosen: 1, as the anchor's scale; round 14 measured 3, 10 and 30]."""
+    teacher_channels: str = "all"
+    """Which of a taught row's four motor commands the teacher pulls: ``"all"`` [chosen: as round 14
+    was taught], or ``"weak"``: the weakened motors' only (efficiency below 1 in the critics'
+    truth), the other three kept to the anchor, so that the teacher corrects the one command the
+    adaptive controller holds too low (docs/adaptive.md, round 14's diagnostic) and leaves the
+    style of the rest to the controller (round 15)."""
+    teacher_filter: bool = False
+    """Teach a row only where the critics value the teacher's action above the actor's own (the
+    smaller of the two critics' values on each; a Q-filter, Nair et al. 2018). False [chosen: as
+    round 14 was taught; round 15 measured it: at w = 100 one weak motor at the fully learned
+    policy's level but at 0.3, at a cost to latency and the lightest inertia]."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -214,7 +229,10 @@ class AdaptiveConfig:
         weight = self.teacher_weight
         if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
             raise ValueError(f"adaptive config: teacher_weight = {weight!r} must be a number in [0, 100]")
-        for name in ("integral", "balanced_lift", "mirror"):
+        if self.teacher_channels not in TEACHER_CHANNELS:
+            raise ValueError(f"adaptive config: teacher_channels = {self.teacher_channels!r} must be one of "
+                             f"{', '.join(map(repr, TEACHER_CHANNELS))}")
+        for name in ("integral", "balanced_lift", "mirror", "teacher_filter"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
         ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in self.ranges.items()}

@@ -316,6 +316,10 @@ class SAC:
         self.teacher_hidden: tuple[int, ...] = ()
         self.teacher_rows = None
         self.teacher_weight = 0.0
+        self.teacher_weak_only = False
+        """Pull a taught row's weakened motors' commands only (``AdaptiveConfig.teacher_channels``)."""
+        self.teacher_filter = False
+        """Teach only where the critics prefer the teacher's action (``AdaptiveConfig.teacher_filter``)."""
 
     def _policy_of(self, actor: Actor) -> Actor | SymmetricActor:
         return actor if self.symmetry_tables is None else SymmetricActor(actor, self.symmetry_tables).to(self.device)
@@ -328,15 +332,32 @@ class SAC:
         self.prior_actor = prior
         self.prior = self._policy_of(prior)
 
-    def set_teacher(self, state_dict: dict[str, torch.Tensor], hidden: tuple[int, ...], rows, weight: float) -> None:
+    def set_teacher(self, state_dict: dict[str, torch.Tensor], hidden: tuple[int, ...], rows, weight: float,
+                    *, weak_only: bool = False, filtered: bool = False) -> None:
         """Fix the actor of these tensors (reading the 12-value observation, the first columns of
         this actor's input) as the teacher of the transitions ``rows(privileged) -> (B,) bool``
         picks: there the actor's loss pulls its deterministic action toward the teacher's with
-        ``weight`` (scaled as the anchor), in place of the anchor."""
+        ``weight`` (scaled as the anchor), in place of the anchor. ``weak_only``: the commands of
+        the motors whose efficiency (the critics' truth, columns 12-15) is below 1 only, the rest
+        kept to the anchor; ``filtered``: only the rows where the smaller critic values the
+        teacher's action above the actor's deterministic one."""
         teacher = Actor(OBS_WIDTH, self.actor.mean.out_features, tuple(hidden)).to(self.device)
         teacher.load_state_dict(state_dict)
         teacher.requires_grad_(False)
         self.teacher, self.teacher_hidden, self.teacher_rows, self.teacher_weight = teacher, tuple(hidden), rows, float(weight)
+        self.teacher_weak_only, self.teacher_filter = bool(weak_only), bool(filtered)
+
+    @torch.no_grad()
+    def taught_commands(self, privileged: torch.Tensor, seen: torch.Tensor, taught_action: torch.Tensor,
+                        mine: torch.Tensor) -> torch.Tensor:
+        """``(B, 4)`` bool: the motor commands the teacher pulls, of the rows ``teacher_rows`` picks,
+        where the critics (reading ``seen``) prefer ``taught_action`` to the actor's ``mine`` if
+        ``teacher_filter``, and of the weakened motors only if ``teacher_weak_only``."""
+        taught = self.teacher_rows(privileged)
+        if self.teacher_filter:
+            taught = taught & (self.critics(seen, taught_action).min(dim=0).values > self.critics(seen, mine).min(dim=0).values)
+        taught = taught[:, None].expand_as(mine)
+        return taught & (privileged[:, 12:16] < 1.0) if self.teacher_weak_only else taught
 
     @property
     def alpha(self) -> float:
@@ -377,15 +398,17 @@ class SAC:
         actor_loss = (alpha * logp - q_new).mean()
         anchored = self.prior is not None and c.prior_weight > 0.0
         if self.teacher is not None:
-            # Per row, the squared distance of the deterministic action from its anchor's, weighted
-            # prior_weight, or teacher_weight on the teacher's rows (their anchor the teacher's action).
+            # Per row and motor, the squared distance of the deterministic action from its anchor's,
+            # weighted prior_weight, or teacher_weight where the teacher teaches (its action the anchor).
+            mine = self.policy.deterministic(obs)
             with torch.no_grad():
                 anchor = self.prior.deterministic(obs) if anchored else torch.zeros_like(new_act)
-                weight = torch.full((len(obs),), c.prior_weight if anchored else 0.0, device=obs.device)
-                taught = self.teacher_rows(batch["privileged"])
-                anchor = torch.where(taught[:, None], self.teacher.deterministic(obs[:, :OBS_WIDTH]), anchor)
+                weight = torch.full_like(anchor, c.prior_weight if anchored else 0.0)
+                taught_action = self.teacher.deterministic(obs[:, :OBS_WIDTH])
+                taught = self.taught_commands(batch["privileged"], seen, taught_action, mine)
+                anchor = torch.where(taught, taught_action, anchor)
                 weight = torch.where(taught, self.teacher_weight, weight)
-            distance = (weight * (self.policy.deterministic(obs) - anchor).square().mean(dim=1)).mean()
+            distance = (weight * (mine - anchor).square()).mean()
             actor_loss = actor_loss + q_new.detach().abs().mean() * distance
         elif anchored:
             with torch.no_grad():

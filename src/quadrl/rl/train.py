@@ -204,13 +204,15 @@ def teacher_actor(config: TrainConfig) -> tuple[dict[str, torch.Tensor], tuple[i
     if meta["obs_dim"] != OBS_WIDTH:
         raise ValueError(f"adaptive config: teacher {path} reads {meta['obs_dim']} inputs; a teacher reads SPEC 3's "
                          f"{OBS_WIDTH}-value observation (a fully-learned or fixed policy)")
-    record = {"policy": name, "sha256": file_sha256(path), "weight": config.adaptive.teacher_weight}
+    record = {"policy": name, "sha256": file_sha256(path), "weight": config.adaptive.teacher_weight,
+              "channels": config.adaptive.teacher_channels, "filter": config.adaptive.teacher_filter}
     return state, tuple(meta["hidden"]), record
 
 
 def set_teacher(agent: SAC, config: TrainConfig, tensors: dict[str, torch.Tensor], hidden) -> None:
     paper_hz = config.adaptive.paper_hz
-    agent.set_teacher(tensors, tuple(hidden), lambda privileged: taught_rows(privileged, paper_hz), config.adaptive.teacher_weight)
+    agent.set_teacher(tensors, tuple(hidden), lambda privileged: taught_rows(privileged, paper_hz), config.adaptive.teacher_weight,
+                      weak_only=config.adaptive.teacher_channels == "weak", filtered=config.adaptive.teacher_filter)
 
 
 def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *, warm_start: bool = True) -> TrainState:
