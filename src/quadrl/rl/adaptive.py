@@ -208,7 +208,7 @@ class AdaptiveConfig:
     """Teach a row only where the critics value the teacher's action above the actor's own (the
     smaller of the two critics' values on each; a Q-filter, Nair et al. 2018). False [chosen: as
     round 14 was taught; round 15 measured it: at w = 100 one weak motor at the fully learned
-    policy's level but at 0.3, at a cost to latency and the lightest inertia]."""
+    policy's level but at 0.3 (at training seed 1 but at 0.4 and 0.3), at a cost to latency]."""
 
     def __post_init__(self):
         check_history(self.history)
