@@ -23,6 +23,7 @@ from quadrl.rl.adaptive import (
     Range,
     RandomizedVectorEnv,
     discounts,
+    weak_motors,
 )
 from quadrl.rl.sac import SACConfig
 from quadrl.rl.train import TrainConfig, train
@@ -856,7 +857,7 @@ def test_a_weak_only_teacher_pulls_the_weakened_motors_command_and_a_filtered_on
     ``teacher_filter``: a row is taught only where the smaller critic values the teacher's action
     above the actor's own."""
     agent, teacher, obs = _taught_agent(n := 64)
-    agent.set_teacher(teacher.state_dict(), (16,), lambda p: p[:, 0] > 0, weight=100.0, weak_only=True)
+    agent.set_teacher(teacher.state_dict(), (16,), lambda p: p[:, 0] > 0, weight=100.0, commands=weak_motors)
     priv = torch.zeros(n, PRIVILEGED_WIDTH)
     priv[:, 12:16] = 1.0
     priv[: n // 2, 0] = 1.0  # the first half is taught, motor 1 (or 2, every other row) weakened

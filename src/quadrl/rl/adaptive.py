@@ -340,13 +340,18 @@ def taught_rows(privileged, paper_hz: float):
     and external force within :data:`TEACHER_COMPETENCE`."""
     period = privileged[:, 17]
     paper = abs(period - float(period_entry(1.0 / paper_hz))) < 1e-4
-    weak = privileged[:, 12:16].min(1)
-    weak = weak.values if hasattr(weak, "values") else weak
+    weak = weak_motors(privileged).any(1)
     force = privileged[:, 9:12] / 10.0
     force = (force * force).sum(1) ** 0.5
     calm = ((privileged[:, 6] / 10.0 <= TEACHER_COMPETENCE["noise"]) & (privileged[:, 7] <= TEACHER_COMPETENCE["motor_delay"])
             & (force <= TEACHER_COMPETENCE["external_force"]))
-    return paper & (weak < 1.0) & (privileged[:, 8] == 0.0) & calm
+    return paper & weak & (privileged[:, 8] == 0.0) & calm
+
+
+def weak_motors(privileged):
+    """``(B, 4)`` bool: the motors weaker than 1 now, read from the privileged truth
+    (:func:`privileged_features`, numpy or torch): the commands ``teacher_channels="weak"`` teaches."""
+    return privileged[:, 12:16] < 1.0
 
 
 def privileged_mirror() -> tuple[np.ndarray, np.ndarray]:

@@ -316,8 +316,8 @@ class SAC:
         self.teacher_hidden: tuple[int, ...] = ()
         self.teacher_rows = None
         self.teacher_weight = 0.0
-        self.teacher_weak_only = False
-        """Pull a taught row's weakened motors' commands only (``AdaptiveConfig.teacher_channels``)."""
+        self.teacher_commands = None
+        """``privileged -> (B, 4) bool``: the commands of a taught row the teacher pulls; None: all four."""
         self.teacher_filter = False
         """Teach only where the critics prefer the teacher's action (``AdaptiveConfig.teacher_filter``)."""
 
@@ -333,31 +333,30 @@ class SAC:
         self.prior = self._policy_of(prior)
 
     def set_teacher(self, state_dict: dict[str, torch.Tensor], hidden: tuple[int, ...], rows, weight: float,
-                    *, weak_only: bool = False, filtered: bool = False) -> None:
+                    *, commands=None, filtered: bool = False) -> None:
         """Fix the actor of these tensors (reading the 12-value observation, the first columns of
         this actor's input) as the teacher of the transitions ``rows(privileged) -> (B,) bool``
         picks: there the actor's loss pulls its deterministic action toward the teacher's with
-        ``weight`` (scaled as the anchor), in place of the anchor. ``weak_only``: the commands of
-        the motors whose efficiency (the critics' truth, columns 12-15) is below 1 only, the rest
-        kept to the anchor; ``filtered``: only the rows where the smaller critic values the
+        ``weight`` (scaled as the anchor), in place of the anchor. ``commands(privileged) ->
+        (B, 4) bool``: only these commands of a taught row, the rest kept to the anchor; ``filtered``: only the rows where the smaller critic values the
         teacher's action above the actor's deterministic one."""
         teacher = Actor(OBS_WIDTH, self.actor.mean.out_features, tuple(hidden)).to(self.device)
         teacher.load_state_dict(state_dict)
         teacher.requires_grad_(False)
         self.teacher, self.teacher_hidden, self.teacher_rows, self.teacher_weight = teacher, tuple(hidden), rows, float(weight)
-        self.teacher_weak_only, self.teacher_filter = bool(weak_only), bool(filtered)
+        self.teacher_commands, self.teacher_filter = commands, bool(filtered)
 
     @torch.no_grad()
     def taught_commands(self, privileged: torch.Tensor, seen: torch.Tensor, taught_action: torch.Tensor,
                         mine: torch.Tensor) -> torch.Tensor:
         """``(B, 4)`` bool: the motor commands the teacher pulls, of the rows ``teacher_rows`` picks,
         where the critics (reading ``seen``) prefer ``taught_action`` to the actor's ``mine`` if
-        ``teacher_filter``, and of the weakened motors only if ``teacher_weak_only``."""
+        ``teacher_filter``, and only those ``teacher_commands`` picks if set."""
         taught = self.teacher_rows(privileged)
         if self.teacher_filter:
             taught = taught & (self.critics(seen, taught_action).min(dim=0).values > self.critics(seen, mine).min(dim=0).values)
         taught = taught[:, None].expand_as(mine)
-        return taught & (privileged[:, 12:16] < 1.0) if self.teacher_weak_only else taught
+        return taught if self.teacher_commands is None else taught & self.teacher_commands(privileged)
 
     @property
     def alpha(self) -> float:

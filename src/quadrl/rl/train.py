@@ -34,7 +34,7 @@ from quadrl.policy.file import save_policy
 from quadrl.policy.history import OBS_WIDTH
 from quadrl.policy.symmetry import mirror_tables
 from quadrl.rl import state_tree
-from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half, taught_rows
+from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half, taught_rows, weak_motors
 from quadrl.rl.sac import SAC, ReplayBuffer, SACConfig
 
 CONTROLLERS = ("fully-learned", "fixed", "cascade", "adaptive")
@@ -145,7 +145,8 @@ class TrainState:
     as read at the start, the critic warm-up, the starting temperature and the anchor's weight;
     None: a random actor."""
     teacher: dict | None = None
-    """What taught the run (``AdaptiveConfig.teacher``): its name, SHA-256 and weight; None: nothing."""
+    """What taught the run (``AdaptiveConfig.teacher``): its name, SHA-256, weight, channels and
+    filter; None: nothing."""
 
 
 def set_threads(threads: int | None = None) -> int:
@@ -212,7 +213,8 @@ def teacher_actor(config: TrainConfig) -> tuple[dict[str, torch.Tensor], tuple[i
 def set_teacher(agent: SAC, config: TrainConfig, tensors: dict[str, torch.Tensor], hidden) -> None:
     paper_hz = config.adaptive.paper_hz
     agent.set_teacher(tensors, tuple(hidden), lambda privileged: taught_rows(privileged, paper_hz), config.adaptive.teacher_weight,
-                      weak_only=config.adaptive.teacher_channels == "weak", filtered=config.adaptive.teacher_filter)
+                      commands=weak_motors if config.adaptive.teacher_channels == "weak" else None,
+                      filtered=config.adaptive.teacher_filter)
 
 
 def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *, warm_start: bool = True) -> TrainState:
