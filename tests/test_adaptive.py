@@ -845,7 +845,7 @@ def test_the_teachers_pull_moves_the_actor_to_its_action_on_its_rows_only():
 
     to_teacher, _ = gaps()
     for _ in range(200):
-        agent.update(batch)
+        assert agent.update(batch)["taught_share"] == 0.5  # the first half, unfiltered
     after_teacher, after_prior = gaps()
     assert after_teacher[: n // 2].mean() < 0.2 * to_teacher[: n // 2].mean()
     assert after_prior[n // 2:].mean() < 0.2 * after_teacher[n // 2:].mean()
@@ -876,7 +876,7 @@ def test_a_weak_only_teacher_pulls_the_weakened_motors_command_and_a_filtered_on
 
     to_teacher, _ = gaps()
     for _ in range(200):
-        agent.update(batch)
+        assert agent.update(batch)["taught_share"] == 0.5  # the first half, unfiltered
     after_teacher, after_prior = gaps()
     assert after_teacher[weak].mean() < 0.2 * to_teacher[weak].mean()
     assert after_prior[~weak].mean() < 0.2 * after_teacher[~weak].mean()
@@ -898,14 +898,17 @@ def test_training_with_a_teacher_resumes_exactly_and_records_it(tmp_path):
     from quadrl.io import file_sha256
 
     taught = replace(SHORT, teacher="fully-learned", teacher_weight=3.0, teacher_channels="weak", teacher_filter=True,
-                     ranges={"motor_fault": {"lo": 0.4, "hi": 0.9, "p": 1.0}})
+                     auxiliary_weight=1.0, ranges={"motor_fault": {"lo": 0.4, "hi": 0.9, "p": 1.0}})
     run = TrainConfig("adaptive", TINY, seed=2, test_every=3, checkpoint_every=2, adaptive=taught)
     whole = train(run, tmp_path / "a", progress=False)
     train(run, tmp_path / "b", progress=False, stop_after_episodes=3)
     resumed = train(run, tmp_path / "b", resume=True, progress=False)
     assert resumed.agent.teacher is not None
-    for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
+    for a, b in zip([*_weights(whole.agent), *whole.agent.auxiliary.parameters()],
+                    [*_weights(resumed.agent), *resumed.agent.auxiliary.parameters()]):
         assert torch.equal(a, b)
+    metrics = (tmp_path / "b" / "metrics.csv").read_text().splitlines()
+    assert {"auxiliary_loss", "taught_share"} <= set(metrics[0].split(",")) and len(metrics) > 1
     from quadrl.policy.file import load_policy
 
     _, meta = load_policy(tmp_path / "a" / "policy.safetensors", "adaptive")
@@ -925,3 +928,66 @@ def test_training_with_a_teacher_resumes_exactly_and_records_it(tmp_path):
         AdaptiveConfig(teacher="fully-learned", teacher_channels="one")
     with pytest.raises(ValueError, match="teacher_filter = 'yes' must be true or false"):
         AdaptiveConfig(teacher="fully-learned", teacher_filter="yes")
+    with pytest.raises(ValueError, match=r"auxiliary_weight = 'high' must be a number in \[0, 100\]"):
+        AdaptiveConfig(auxiliary_weight="high")
+
+
+def test_the_auxiliary_head_learns_the_privileged_truth_through_the_actors_hidden_layer():
+    """``SAC.set_auxiliary``: the head reads the actor's last hidden layer and learns the batch's
+    privileged columns (here two functions of the observation), its error falling as the actor's
+    body and the head train together; the actor's body moves with it (the gradient reaches it),
+    and an agent without privileged columns is refused one."""
+    from quadrl.rl.sac import SAC
+
+    agent, _, obs = _taught_agent(n := 256)
+    agent.set_auxiliary(10.0)
+    # Every column a function of the observation, as the truth the window shows.
+    priv = torch.tanh(obs[:, :PRIVILEGED_WIDTH] @ torch.from_numpy(np.random.default_rng(1).normal(0, 0.5, (PRIVILEGED_WIDTH,) * 2)).float())
+    batch = {"obs": obs, "next_obs": obs.clone(), "action": torch.zeros(n, 4), "reward": torch.zeros(n),
+             "terminated": torch.zeros(n), "privileged": priv, "next_privileged": priv.clone()}
+    plain, _, _ = _taught_agent(n)  # the same agent without the head, the same noise below
+    torch.manual_seed(3)
+    first = agent.update(batch)["auxiliary_loss"]
+    for _ in range(300):
+        last = agent.update(batch)["auxiliary_loss"]
+    torch.manual_seed(3)
+    for _ in range(301):
+        assert "auxiliary_loss" not in plain.update(batch)
+    assert last < 0.5 * first
+    # Only the auxiliary loss tells the two apart: its gradient reaches the actor's body.
+    assert any(not torch.allclose(a, b) for a, b in zip(plain.actor.body.parameters(), agent.actor.body.parameters()))
+    with pytest.raises(ValueError, match="needs the privileged truth"):
+        SAC(TINY, obs_dim=12, seed=0).set_auxiliary(1.0)
+
+
+def test_the_candidate_scorer_flies_a_run_as_the_shipped_file_and_writes_its_row(tmp_path):
+    """``benchmarks/adaptive_candidate.py``: a candidate gets the shipped file's position integral
+    and symmetry (its tensors its own), and its figures become one row of docs/adaptive.md's tables."""
+    import importlib.util
+    from pathlib import Path
+
+    from quadrl.controllers.learned import shipped_policy_path
+    from quadrl.pipeline.ship import save_with
+    from quadrl.policy.file import load_policy
+
+    spec = importlib.util.spec_from_file_location("adaptive_candidate", Path(__file__).resolve().parents[1] / "benchmarks" / "adaptive_candidate.py")
+    scorer = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(scorer)
+    plain = tmp_path / "run" / "policy.safetensors"
+    plain.parent.mkdir()
+    save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": None, "position_integral": None}, plain)
+    flown = scorer.flown_copy(plain, tmp_path / "score" / "flown.safetensors")
+    (mine, meta), (theirs, shipped) = load_policy(flown, "adaptive"), load_policy(shipped_policy_path("adaptive"), "adaptive")
+    assert meta["symmetry"] == shipped["symmetry"] == "half-turn+diagonals"
+    assert meta["position_integral"] == shipped["position_integral"]
+    assert all(torch.equal(mine[k], theirs[k]) for k in theirs)
+
+    run = lambda rate, t, h: {"success_rate": rate, "completion_time_mean": t, "horizontal_error_mean": h, "vertical_error_mean": 0.0}
+    figures = {"evaluations": {"course": [run(1.0, 7.583, 0), run(0.98, 7.627, 0)], "waypoint": [run(1, 0, 0.0012), run(1, 0, 0.0009)],
+                               "agile-payload": [run(1, 5.851, 0), run(1, 5.914, 0)], "agile-waypoint": [run(1, 0, 0.001), run(1, 0, 0.002)]},
+               "weak_motor": {"0.6": 0.89, "0.5": 0.73, "0.4": 0.525, "0.3": 0.17},
+               "history_cells": {"latency 4": 0.405, "motor_delay 0.85": 0.97, "noise 0.2": 0.945, "payload 3.5": 0.34, "inertia_scale 0.05": 0.74},
+               "criterion": 10, "below_fully_learned": ["motor_fault 0.3", "latency 5"]}
+    assert scorer.table_row("filter", figures) == (
+        "| filter | 100%, 7.58 s; 98%, 7.63 s | 0.001; 0.001 m | 5.85; 5.91 s | 0.001; 0.002 m | 89 / 73 / 52.5 / 17% | "
+        "40.5 / 97 / 94.5 / 34 / 74% | 10 | 0.3; latency 5 |")

@@ -209,6 +209,17 @@ class AdaptiveConfig:
     smaller of the two critics' values on each; a Q-filter, Nair et al. 2018). False [chosen: as
     round 14 was taught; round 15 measured it: at w = 100 one weak motor at the fully learned
     policy's level but at 0.3 (at training seed 1 but at 0.4 and 0.3), at a cost to latency]."""
+    auxiliary_weight: float = 0.0
+    """Weight of an auxiliary target for the actor (round 16): a linear head on the actor's last
+    hidden layer predicts the critics' truth (:func:`privileged_features`, all 18 columns) from the
+    actor's input, its squared error added to the actor's loss with this weight, scaled by the
+    critics' magnitude as the anchor's, so that the hidden layer the actions are read from holds
+    what the window reveals of the vehicle and its disturbances (motor efficiencies, latency, delay,
+    the external force) and a teacher's rows can be told from the rest. The head is training's
+    only; the policy file holds the actor alone. 0 [chosen: as every run before round 16 was
+    trained]: no head. Round 16 measured 1, 3 and 10 with round 15's filtered teacher: at 1, paired with
+    the teacher alone at three training seeds, it moved latency 4 by +10, +8.5 and -2 points and the
+    criterion not at all (docs/adaptive.md)."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -229,6 +240,9 @@ class AdaptiveConfig:
         weight = self.teacher_weight
         if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
             raise ValueError(f"adaptive config: teacher_weight = {weight!r} must be a number in [0, 100]")
+        weight = self.auxiliary_weight
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
+            raise ValueError(f"adaptive config: auxiliary_weight = {weight!r} must be a number in [0, 100]")
         if self.teacher_channels not in TEACHER_CHANNELS:
             raise ValueError(f"adaptive config: teacher_channels = {self.teacher_channels!r} must be one of "
                              f"{', '.join(map(repr, TEACHER_CHANNELS))}")

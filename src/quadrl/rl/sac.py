@@ -320,6 +320,10 @@ class SAC:
         """``privileged -> (B, 4) bool``: the commands of a taught row the teacher pulls; None: all four."""
         self.teacher_filter = False
         """Teach only where the critics prefer the teacher's action (``AdaptiveConfig.teacher_filter``)."""
+        self.auxiliary: nn.Linear | None = None
+        """The head that predicts the privileged truth from the actor's last hidden layer (:meth:`set_auxiliary`); None: none."""
+        self.auxiliary_opt: torch.optim.Adam | None = None
+        self.auxiliary_weight = 0.0
 
     def _policy_of(self, actor: Actor) -> Actor | SymmetricActor:
         return actor if self.symmetry_tables is None else SymmetricActor(actor, self.symmetry_tables).to(self.device)
@@ -345,6 +349,17 @@ class SAC:
         teacher.requires_grad_(False)
         self.teacher, self.teacher_hidden, self.teacher_rows, self.teacher_weight = teacher, tuple(hidden), rows, float(weight)
         self.teacher_commands, self.teacher_filter = commands, bool(filtered)
+
+    def set_auxiliary(self, weight: float) -> None:
+        """Give the actor an auxiliary target (``AdaptiveConfig.auxiliary_weight``): a linear head on
+        its last hidden layer predicts the batch's ``privileged`` columns, and its squared error,
+        times ``weight`` and the critics' magnitude, joins the actor's loss; the head has its own
+        Adam at the actor's rate. Needs ``privileged_dim``."""
+        if not self.privileged_dim:
+            raise ValueError("an auxiliary target needs the privileged truth (privileged_dim > 0)")
+        self.auxiliary = nn.Linear(self.actor.mean.in_features, self.privileged_dim).to(self.device)
+        self.auxiliary_opt = _adam(self.auxiliary.parameters(), self.config.actor_lr)
+        self.auxiliary_weight = float(weight)
 
     @torch.no_grad()
     def taught_commands(self, privileged: torch.Tensor, seen: torch.Tensor, taught_action: torch.Tensor,
@@ -414,9 +429,20 @@ class SAC:
                 anchor = self.prior.deterministic(obs)
             distance = (self.policy.deterministic(obs) - anchor).square().mean()
             actor_loss = actor_loss + c.prior_weight * q_new.detach().abs().mean() * distance
+        taught_share = None
+        if self.teacher is not None:
+            taught_share = taught.any(dim=1).float().mean()
+        auxiliary_loss = None
+        if self.auxiliary is not None:
+            predicted = self.auxiliary(self.actor.body(obs))
+            auxiliary_loss = (predicted - batch["privileged"]).square().mean()
+            actor_loss = actor_loss + self.auxiliary_weight * q_new.detach().abs().mean() * auxiliary_loss
+            self.auxiliary_opt.zero_grad(set_to_none=True)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()
+        if self.auxiliary is not None:
+            self.auxiliary_opt.step()
 
         logp = logp.detach()
         alpha_loss = -(self.log_alpha * (logp + c.target_entropy)).mean()
@@ -426,8 +452,11 @@ class SAC:
 
         polyak_update(self.targets, self.critics, c.tau)
         # One transfer (one device sync) for every figure the loop logs.
-        critic, actor, log_alpha, entropy = torch.stack([critic_loss.detach(), actor_loss.detach(), self.log_alpha.detach(), -logp.mean()]).tolist()
-        return {"critic_loss": critic, "actor_loss": actor, "alpha": math.exp(log_alpha), "entropy": entropy}
+        extra = {"auxiliary_loss": auxiliary_loss, "taught_share": taught_share}
+        extra = {k: v.detach() for k, v in extra.items() if v is not None}
+        critic, actor, log_alpha, entropy, *rest = torch.stack(
+            [critic_loss.detach(), actor_loss.detach(), self.log_alpha.detach(), -logp.mean(), *extra.values()]).tolist()
+        return {"critic_loss": critic, "actor_loss": actor, "alpha": math.exp(log_alpha), "entropy": entropy, **dict(zip(extra, rest))}
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:

@@ -238,6 +238,8 @@ def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *,
         agent.actor.load_state_dict(tensors)
         if c.prior_weight > 0:
             agent.set_prior(tensors)
+    if config.adaptive is not None and config.adaptive.auxiliary_weight > 0:
+        agent.set_auxiliary(config.adaptive.auxiliary_weight)
     teacher = None
     if config.adaptive is not None and config.adaptive.teacher is not None and warm_start:
         tensors, hidden, teacher = teacher_actor(config)
@@ -375,6 +377,11 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                 row = {"episode": state.episodes, "env_steps": state.env_steps, "gradient_steps": state.gradient_steps,
                        "train_return": float(np.mean(state.recent_returns[-20:])) if state.recent_returns else float("nan"),
                        "alpha": state.agent.alpha, "critic_loss": state.losses.get("critic_loss", float("nan")),
+                       **({"auxiliary_loss": state.losses.get("auxiliary_loss", float("nan"))}
+                          if state.agent.auxiliary is not None else {}),
+                       # The share of the last minibatch's rows the teacher taught (after its filter).
+                       **({"taught_share": state.losses.get("taught_share", float("nan"))}
+                          if state.agent.teacher is not None else {}),
                        "elapsed_s": time.perf_counter() - started}
                 if config.adaptive is not None:
                     row.update(score_adaptive(state.agent, config.adaptive.history, seed=10_000 + config.seed,
@@ -494,6 +501,8 @@ def save_checkpoint(path: Path, state: TrainState, config: TrainConfig) -> None:
         **({"prior": agent.prior_actor.state_dict()} if agent.prior is not None else {}),
         **({"teacher": {"actor": agent.teacher.state_dict(), "hidden": list(agent.teacher_hidden),
                         "record": state_tree.capture(state.teacher)}} if agent.teacher is not None else {}),
+        **({"auxiliary": {"head": agent.auxiliary.state_dict(), "opt": agent.auxiliary_opt.state_dict()}}
+           if agent.auxiliary is not None else {}),
     }
     buf = io.BytesIO()
     torch.save(payload, buf)
@@ -541,6 +550,9 @@ def load_checkpoint(path: Path, device: str | torch.device | None = "cpu") -> tu
         if "teacher" in payload:
             set_teacher(agent, config, payload["teacher"]["actor"], payload["teacher"]["hidden"])
             state.teacher = state_tree.restore(None, payload["teacher"]["record"])
+        if agent.auxiliary is not None:
+            agent.auxiliary.load_state_dict(payload["auxiliary"]["head"])
+            agent.auxiliary_opt.load_state_dict(payload["auxiliary"]["opt"])
         torch.set_rng_state(payload["torch_rng"])
         cuda_rng = payload.get("cuda_rng")
         if agent.device.type == "cuda" and cuda_rng is not None and cuda_rng.numel():
