@@ -237,12 +237,10 @@ class AdaptiveConfig:
         if self.teacher is not None and (not isinstance(self.teacher, str) or not self.teacher.strip()):
             raise ValueError(f"adaptive config: teacher = {self.teacher!r} must be a policy file or a shipped "
                              "controller's name (\"fully-learned\"), or null")
-        weight = self.teacher_weight
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
-            raise ValueError(f"adaptive config: teacher_weight = {weight!r} must be a number in [0, 100]")
-        weight = self.auxiliary_weight
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
-            raise ValueError(f"adaptive config: auxiliary_weight = {weight!r} must be a number in [0, 100]")
+        for name in ("teacher_weight", "auxiliary_weight"):
+            weight = getattr(self, name)
+            if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
+                raise ValueError(f"adaptive config: {name} = {weight!r} must be a number in [0, 100]")
         if self.teacher_channels not in TEACHER_CHANNELS:
             raise ValueError(f"adaptive config: teacher_channels = {self.teacher_channels!r} must be one of "
                              f"{', '.join(map(repr, TEACHER_CHANNELS))}")
