@@ -1,6 +1,7 @@
 """The adaptive controller (issue 13): its history window, its training course and distribution,
 its learner with privileged critics, and the controller that flies it."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -112,6 +113,34 @@ def test_config_round_trips_through_its_dict():
     assert config.ranges["wind"] == AdaptiveConfig().ranges["wind"]  # the rest keep their defaults
 
 
+def test_agile_ranges_override_the_agile_familys_draws_alone():
+    """Round 17: the paper's vehicles draw latencies to 125 ms (5 steps at 40 Hz), the agile ones keep
+    the default 75 ms (7 steps at 100 Hz, inside their 8-step window), and the config records both."""
+    config = AdaptiveConfig(ranges={"latency_s": Range(0.1, 0.125)}, agile_ranges={"latency_s": Range(0.0, 0.03)})
+    assert config.family_ranges("paper")["latency_s"] == Range(0.1, 0.125)
+    assert config.family_ranges("agile")["latency_s"] == Range(0.0, 0.03)
+    assert config.family_ranges("agile")["noise"] == config.ranges["noise"]  # the rest as the paper's
+    assert AdaptiveConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    assert AdaptiveConfig().agile_ranges == {} and AdaptiveConfig.from_dict({}).agile_ranges == {}
+    both = AdaptiveTrainingEnv(64, config)
+    both.set_progress(1.0)
+    both.reset(seed=0)
+    paper, agile = (env.core.severities()["latency"] for env, _ in both.parts)
+    assert set(np.unique(paper)) <= {4, 5} and 4 in paper and 5 in paper  # 0.1-0.125 s at 40 Hz
+    assert set(np.unique(agile)) <= {0, 1, 2, 3} and agile.max() >= 2  # 0-30 ms at 100 Hz
+
+
+@pytest.mark.parametrize("agile_ranges, message", [
+    ({"latency_s": Range(0.0, 0.5)}, r"agile_ranges\['latency_s'\] = \[0, 0.5\] must lie in \[0, 0.25\]"),
+    ({"gravity": Range(0.0, 1.0)}, r"agile_ranges: unknown range\(s\) \['gravity'\]"),
+    ({"inertia_scale_paper": Range(0.5, 1.0)}, r"agile_ranges\['inertia_scale_paper'\] is the paper family's"),
+    ([1], r"agile_ranges = \[1\] must map effect names"),
+])
+def test_bad_agile_ranges_get_one_line(agile_ranges, message):
+    with pytest.raises(ValueError, match=message):
+        AdaptiveConfig(agile_ranges=agile_ranges)
+
+
 def test_bad_encoder_sizes_get_one_line():
     with pytest.raises(ValueError, match=r"hidden = \(\) must be a non-empty list of positive sizes"):
         SACConfig(hidden=())
@@ -204,7 +233,7 @@ def test_randomized_env_draws_conditions_per_episode_within_ranges(balanced):
     """The effects within their ranges, and every loaded vehicle able to climb at its cap by the
     feasibility check's count of motors (``AdaptiveConfig.balanced_lift``)."""
     config = AdaptiveConfig(balanced_lift=balanced)
-    env = RandomizedVectorEnv(256, "training", 40.0, config, "inertia_scale_paper")
+    env = RandomizedVectorEnv(256, "training", 40.0, config, "paper")
     env.seed_randomizer(0)
     env.reset(seed=0)
     sev = env.core.severities()
@@ -232,7 +261,7 @@ def test_balanced_lift_lightens_loads_and_raises_caps_only_for_weak_motors():
     a load no heavier and a cap no lower, some strictly; a vehicle without a fault is unchanged."""
     cores = []
     for balanced in (False, True):
-        env = RandomizedVectorEnv(512, "training", 40.0, AdaptiveConfig(balanced_lift=balanced), "inertia_scale_paper")
+        env = RandomizedVectorEnv(512, "training", 40.0, AdaptiveConfig(balanced_lift=balanced), "paper")
         env.seed_randomizer(0)
         env.reset(seed=0)
         cores.append(env.core)
@@ -359,6 +388,7 @@ def test_cli_history_is_checked_in_one_line(argv, message, capsys):
     ('{"ranges": {"noise": {"lo": 0.0, "hi": 0.9}}}', "ranges['noise'] = [0, 0.9] must lie in [0, 0.5]"),
     ('{"ranges": {"noise": {"lo": 0.0}}}', "must give lo and hi, and may give p and log"),
     ('{"ranges": [1]}', "ranges = [1] must map effect names"),
+    ('{"agile_ranges": {"noise": {"hi": 0.1}}}', "agile_ranges['noise'] = {'hi': 0.1} must give lo and hi"),
     ('{"histroy": 3}', "unknown field(s) ['histroy']"),
     ('{"agile_share": 2}', "agile_share = 2 must be a number in [0, 1]"),
     ("[1]", "must hold a JSON object of AdaptiveConfig fields"),
@@ -426,7 +456,7 @@ def test_cli_takes_one_budget(capsys):
 
 def test_rewards_are_per_50_ms_at_every_rate_and_a_crash_stays_minus_80():
     config = AdaptiveConfig(ranges={k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()})
-    env = RandomizedVectorEnv(8, "agile", 100.0, config, "inertia_scale_agile")
+    env = RandomizedVectorEnv(8, "agile", 100.0, config, "agile")
     env.reset(seed=0)
     core = env.core
     action = np.zeros((8, 4))
@@ -702,7 +732,7 @@ def _first_leg_flights(seed: int, **config):
     from quadrl import controllers
 
     quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
-    env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, **config), "inertia_scale_paper")
+    env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, **config), "paper")
     obs, _ = env.reset(seed=seed)
     pilot = controllers.load("fully-learned", integral=False)
     pilot.reset(16, env.core.dt)

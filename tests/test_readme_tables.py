@@ -49,6 +49,8 @@ def test_update_keeps_the_sources_rewrites_a_stale_block_and_names_it(tmp_path):
     assert update_readme(path, KEPT, figures=None, kept=kept) == ["waypoint"]
     assert path.read_text() == README
     assert (kept / GENERATED["stress"]).read_bytes() == (KEPT / GENERATED["stress"]).read_bytes()
+    # the stress run's config travels with its csv, for `separation --peers-from`
+    assert (kept / "stress" / "stress.json").read_bytes() == (KEPT / "stress" / "stress.json").read_bytes()
     assert update_readme(path, KEPT, figures=None, kept=kept) == []
     with pytest.raises(ValueError, match="does not exist; run `quadrl reproduce"):
         update_readme(path, tmp_path / "nowhere", figures=None, kept=kept)

@@ -132,6 +132,11 @@ def update_readme(readme: str | Path = "README.md", results: str | Path = "resul
             target = Path(kept) / GENERATED[name]
             target.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(origin, target)
+            meta = origin.parent / "stress.json"
+            if origin.name == "stress.csv" and meta.is_file():
+                # kept beside its stress.csv, so that `python -m quadrl.eval.separation NEW.csv
+                # --peers-from docs/results/stress/stress.csv` can check the runs were flown alike
+                shutil.copyfile(meta, target.parent / meta.name)
         source = kept
 
     def rewrite(m: re.Match) -> str:

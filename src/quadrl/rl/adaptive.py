@@ -161,6 +161,14 @@ class AdaptiveConfig:
     Fine-tuned with 1 at two training seeds, the seeds moved the course opposite ways (round 9)."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
+    agile_ranges: dict = field(default_factory=dict)
+    """The agile family's severities where they differ from :attr:`ranges` (any subset of its names
+    but ``inertia_scale_paper``; :meth:`family_ranges`). Empty [chosen: as every run before round 17
+    was trained]: both families draw from :attr:`ranges`. The stress suite flies the paper's
+    vehicles at 40 Hz, where a latency of 5 steps is 125 ms; the same range at 100 Hz would be 12
+    steps, past the agile family's 8-step window (80 ms). Round 17 measured it (docs/adaptive.md):
+    the paper family trained up to the ladders' last latency, cap and inertia flew them no better,
+    and the agile family calm alone flew agile-payload no faster."""
     integral: bool = False
     """Train with the position integral in the policy's loop (:mod:`quadrl.policy.integral`): the
     actor reads the error shifted by the integral, in training as in flight, so it can learn to
@@ -247,24 +255,21 @@ class AdaptiveConfig:
         for name in ("integral", "balanced_lift", "mirror", "teacher_filter"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
-        ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in self.ranges.items()}
-        unknown = sorted(set(ranges) - set(RANGE_LIMITS))
-        if unknown:
-            raise ValueError(f"adaptive config: unknown range(s) {unknown}; allowed: {', '.join(RANGE_LIMITS)}")
-        for name, r in ranges.items():
-            lo_limit, hi_limit, unit = RANGE_LIMITS[name]
-            if not isinstance(r, Range):
-                raise ValueError(f"adaptive config: ranges[{name!r}] = {r!r} must be a Range(lo, hi, p, log)")
-            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (r.lo, r.hi, r.p)):
-                raise ValueError(f"adaptive config: ranges[{name!r}] = {r!r} must hold finite numbers")
-            if not lo_limit <= r.lo <= r.hi <= hi_limit:
-                raise ValueError(f"adaptive config: ranges[{name!r}] = [{r.lo:g}, {r.hi:g}] must lie in [{lo_limit:g}, {hi_limit:g}] "
-                                 f"({unit}) with lo <= hi")
-            if not 0.0 <= r.p <= 1.0:
-                raise ValueError(f"adaptive config: ranges[{name!r}].p = {r.p!r} must be a probability in [0, 1]")
-            if r.log and r.lo <= 0.0:
-                raise ValueError(f"adaptive config: ranges[{name!r}] is log-uniform, so lo = {r.lo!r} must be > 0")
+        ranges = _checked_ranges("ranges", self.ranges)
         object.__setattr__(self, "ranges", {**_default_ranges(), **ranges} if set(ranges) != set(RANGE_LIMITS) else ranges)
+        if not isinstance(self.agile_ranges, dict):
+            raise ValueError(f"adaptive config: agile_ranges = {self.agile_ranges!r} must map effect names to {{lo, hi, p, log}}")
+        if "inertia_scale_paper" in self.agile_ranges:
+            raise ValueError("adaptive config: agile_ranges['inertia_scale_paper'] is the paper family's; "
+                             "the agile family's inertia is agile_ranges['inertia_scale_agile']")
+        object.__setattr__(self, "agile_ranges", _checked_ranges("agile_ranges", self.agile_ranges))
+
+    def family_ranges(self, family: str) -> dict[str, Range]:
+        """The ranges ``family`` (``"paper"`` or ``"agile"``) draws from: :attr:`ranges`, with
+        :attr:`agile_ranges` over them for the agile family."""
+        if family not in ("paper", "agile"):
+            raise ValueError(f"family = {family!r} must be 'paper' or 'agile'")
+        return {**self.ranges, **self.agile_ranges} if family == "agile" else dict(self.ranges)
 
     @property
     def input_width(self) -> int:
@@ -272,7 +277,8 @@ class AdaptiveConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["ranges"] = {k: asdict(v) for k, v in self.ranges.items()}
+        for name in ("ranges", "agile_ranges"):
+            d[name] = {k: asdict(v) for k, v in getattr(self, name).items()}
         return d
 
     @classmethod
@@ -281,20 +287,46 @@ class AdaptiveConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"adaptive config: unknown field(s) {unknown}; allowed: {', '.join(sorted(known))}")
-        ranges = d.get("ranges", {})
-        if not isinstance(ranges, dict):
-            raise ValueError(f"adaptive config: ranges = {ranges!r} must map effect names to {{lo, hi, p, log}}")
-        return cls(**{**d, "ranges": {k: _range_of(k, v) for k, v in ranges.items()}})
+        parsed = {}
+        for field_name in ("ranges", "agile_ranges"):
+            ranges = d.get(field_name, {})
+            if not isinstance(ranges, dict):
+                raise ValueError(f"adaptive config: {field_name} = {ranges!r} must map effect names to {{lo, hi, p, log}}")
+            parsed[field_name] = {k: _range_of(k, v, field_name) for k, v in ranges.items()}
+        return cls(**{**d, **parsed})
 
 
-def _range_of(name: str, value) -> "Range":
+def _range_of(name: str, value, field_name: str = "ranges") -> "Range":
     """A :class:`Range` from its dict form (``lo`` and ``hi``, optional ``p`` and ``log``)."""
     if isinstance(value, Range) or not isinstance(value, dict):
         return value  # AdaptiveConfig names what is wrong with it
     known = {f.name for f in fields(Range)}
     if not {"lo", "hi"} <= set(value) <= known:
-        raise ValueError(f"adaptive config: ranges[{name!r}] = {value!r} must give lo and hi, and may give p and log")
+        raise ValueError(f"adaptive config: {field_name}[{name!r}] = {value!r} must give lo and hi, and may give p and log")
     return Range(**value)
+
+
+def _checked_ranges(field_name: str, ranges: dict) -> dict[str, Range]:
+    """``ranges`` (names to :class:`Range` or its dict form) checked against :data:`RANGE_LIMITS`,
+    one line naming ``field_name``, the effect and the allowed range for the first bad one."""
+    ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in ranges.items()}
+    unknown = sorted(set(ranges) - set(RANGE_LIMITS))
+    if unknown:
+        raise ValueError(f"adaptive config: {field_name}: unknown range(s) {unknown}; allowed: {', '.join(RANGE_LIMITS)}")
+    for name, r in ranges.items():
+        lo_limit, hi_limit, unit = RANGE_LIMITS[name]
+        where = f"adaptive config: {field_name}[{name!r}]"
+        if not isinstance(r, Range):
+            raise ValueError(f"{where} = {r!r} must be a Range(lo, hi, p, log)")
+        if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (r.lo, r.hi, r.p)):
+            raise ValueError(f"{where} = {r!r} must hold finite numbers")
+        if not lo_limit <= r.lo <= r.hi <= hi_limit:
+            raise ValueError(f"{where} = [{r.lo:g}, {r.hi:g}] must lie in [{lo_limit:g}, {hi_limit:g}] ({unit}) with lo <= hi")
+        if not 0.0 <= r.p <= 1.0:
+            raise ValueError(f"{where}.p = {r.p!r} must be a probability in [0, 1]")
+        if r.log and r.lo <= 0.0:
+            raise ValueError(f"{where} is log-uniform, so lo = {r.lo!r} must be > 0")
+    return ranges
 
 
 def usable_motors(efficiency: np.ndarray, balanced: bool) -> np.ndarray:
@@ -402,13 +434,15 @@ def mirror_half(batch: dict, history: int, rng: np.random.Generator) -> dict:
 class RandomizedVectorEnv(QuadrotorVectorEnv):
     """One vehicle family on the training course, every effect drawn per episode."""
 
-    def __init__(self, num_envs: int, vehicles: str, control_hz: float, config: AdaptiveConfig, inertia_range: str):
+    def __init__(self, num_envs: int, vehicles: str, control_hz: float, config: AdaptiveConfig, family: str):
         steps_per_leg = max(1, int(round(config.leg_s * control_hz)))
         task = TrainingCourseTask(steps_per_leg, max_load=config.max_load, jump_radius=config.jump_m,
                                   first_target_radius=config.first_target_m, start_radius=config.start_m)
         super().__init__(task, CoreConfig(control_hz, vehicles, dict(NEUTRAL_EFFECTS)), num_envs)
         self.adaptive = config
-        self.inertia_range = inertia_range
+        self.ranges = config.family_ranges(family)
+        """The ranges this family (``"paper"`` or ``"agile"``) draws from (:meth:`AdaptiveConfig.family_ranges`)."""
+        self.inertia_range = f"inertia_scale_{family}"
         self.randomizer = np.random.default_rng(0)
         self.difficulty = 1.0
         """The curriculum's place, in [0, 1]: how much of each effect's probability is drawn."""
@@ -423,7 +457,7 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         self.randomizer = np.random.default_rng([int(seed), 0x72616E64])
 
     def _reset_vehicles(self, index: np.ndarray) -> None:
-        r, rng, n, hz, d = self.adaptive.ranges, self.randomizer, len(index), self.core.config.control_hz, self.difficulty
+        r, rng, n, hz, d = self.ranges, self.randomizer, len(index), self.core.config.control_hz, self.difficulty
         latency_steps = np.round(r["latency_s"].draw(rng, n, 0.0, d) * hz).astype(np.int64)
         fault = r["motor_fault"].draw(rng, n, 1.0, d)
         onset = rng.random(n) * self.task_duration_s
@@ -485,10 +519,10 @@ class AdaptiveTrainingEnv:
         self.config = config
         self.num_envs = num_envs
         self.parts = []
-        for (vehicles, hz, inertia), size in zip((("training", config.paper_hz, "inertia_scale_paper"),
-                                                  ("agile", config.agile_hz, "inertia_scale_agile")), sizes):
+        for (vehicles, hz, family), size in zip((("training", config.paper_hz, "paper"),
+                                                 ("agile", config.agile_hz, "agile")), sizes):
             if size:
-                env = RandomizedVectorEnv(size, vehicles, hz, config, inertia)
+                env = RandomizedVectorEnv(size, vehicles, hz, config, family)
                 self.parts.append((env, HistoryWindow(size, config.history, env.core.dt)))
         self.privileged = np.zeros((num_envs, PRIVILEGED_WIDTH), np.float32)
         self.periods = np.concatenate([np.full(env.num_envs, env.core.dt) for env, _ in self.parts])
