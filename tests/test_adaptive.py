@@ -135,6 +135,7 @@ def test_agile_ranges_override_the_agile_familys_draws_alone():
     ({"gravity": Range(0.0, 1.0)}, r"agile_ranges: unknown range\(s\) \['gravity'\]"),
     ({"inertia_scale_paper": Range(0.5, 1.0)}, r"agile_ranges\['inertia_scale_paper'\] is the paper family's"),
     ([1], r"agile_ranges = \[1\] must map effect names"),
+    ({"noise": {"hi": 0.1}}, r"agile_ranges\['noise'\] = \{'hi': 0.1\} must give lo and hi"),  # a dict form, given directly
 ])
 def test_bad_agile_ranges_get_one_line(agile_ranges, message):
     with pytest.raises(ValueError, match=message):
@@ -233,7 +234,7 @@ def test_randomized_env_draws_conditions_per_episode_within_ranges(balanced):
     """The effects within their ranges, and every loaded vehicle able to climb at its cap by the
     feasibility check's count of motors (``AdaptiveConfig.balanced_lift``)."""
     config = AdaptiveConfig(balanced_lift=balanced)
-    env = RandomizedVectorEnv(256, "training", 40.0, config, "paper")
+    env = RandomizedVectorEnv(256, "paper", 40.0, config)
     env.seed_randomizer(0)
     env.reset(seed=0)
     sev = env.core.severities()
@@ -261,7 +262,7 @@ def test_balanced_lift_lightens_loads_and_raises_caps_only_for_weak_motors():
     a load no heavier and a cap no lower, some strictly; a vehicle without a fault is unchanged."""
     cores = []
     for balanced in (False, True):
-        env = RandomizedVectorEnv(512, "training", 40.0, AdaptiveConfig(balanced_lift=balanced), "paper")
+        env = RandomizedVectorEnv(512, "paper", 40.0, AdaptiveConfig(balanced_lift=balanced))
         env.seed_randomizer(0)
         env.reset(seed=0)
         cores.append(env.core)
@@ -456,7 +457,7 @@ def test_cli_takes_one_budget(capsys):
 
 def test_rewards_are_per_50_ms_at_every_rate_and_a_crash_stays_minus_80():
     config = AdaptiveConfig(ranges={k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()})
-    env = RandomizedVectorEnv(8, "agile", 100.0, config, "agile")
+    env = RandomizedVectorEnv(8, "agile", 100.0, config)
     env.reset(seed=0)
     core = env.core
     action = np.zeros((8, 4))
@@ -732,7 +733,7 @@ def _first_leg_flights(seed: int, **config):
     from quadrl import controllers
 
     quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
-    env = RandomizedVectorEnv(16, "training", 40.0, AdaptiveConfig(ranges=quiet, **config), "paper")
+    env = RandomizedVectorEnv(16, "paper", 40.0, AdaptiveConfig(ranges=quiet, **config))
     obs, _ = env.reset(seed=seed)
     pilot = controllers.load("fully-learned", integral=False)
     pilot.reset(16, env.core.dt)

@@ -91,6 +91,9 @@ def _default_ranges() -> dict[str, Range]:
     }
 
 
+FAMILY_VEHICLES = {"paper": "training", "agile": "agile"}
+"""Each vehicle family's training set (SPEC 2's ``training``, SPEC 10's ``agile``)."""
+
 TEACHER_CHANNELS = ("all", "weak")
 """The values of :attr:`AdaptiveConfig.teacher_channels`."""
 
@@ -257,9 +260,7 @@ class AdaptiveConfig:
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
         ranges = _checked_ranges("ranges", self.ranges)
         object.__setattr__(self, "ranges", {**_default_ranges(), **ranges} if set(ranges) != set(RANGE_LIMITS) else ranges)
-        if not isinstance(self.agile_ranges, dict):
-            raise ValueError(f"adaptive config: agile_ranges = {self.agile_ranges!r} must map effect names to {{lo, hi, p, log}}")
-        if "inertia_scale_paper" in self.agile_ranges:
+        if isinstance(self.agile_ranges, dict) and "inertia_scale_paper" in self.agile_ranges:
             raise ValueError("adaptive config: agile_ranges['inertia_scale_paper'] is the paper family's; "
                              "the agile family's inertia is agile_ranges['inertia_scale_agile']")
         object.__setattr__(self, "agile_ranges", _checked_ranges("agile_ranges", self.agile_ranges))
@@ -287,13 +288,7 @@ class AdaptiveConfig:
         unknown = sorted(set(d) - known)
         if unknown:
             raise ValueError(f"adaptive config: unknown field(s) {unknown}; allowed: {', '.join(sorted(known))}")
-        parsed = {}
-        for field_name in ("ranges", "agile_ranges"):
-            ranges = d.get(field_name, {})
-            if not isinstance(ranges, dict):
-                raise ValueError(f"adaptive config: {field_name} = {ranges!r} must map effect names to {{lo, hi, p, log}}")
-            parsed[field_name] = {k: _range_of(k, v, field_name) for k, v in ranges.items()}
-        return cls(**{**d, **parsed})
+        return cls(**d)  # __post_init__ reads the ranges' dict forms
 
 
 def _range_of(name: str, value, field_name: str = "ranges") -> "Range":
@@ -309,7 +304,9 @@ def _range_of(name: str, value, field_name: str = "ranges") -> "Range":
 def _checked_ranges(field_name: str, ranges: dict) -> dict[str, Range]:
     """``ranges`` (names to :class:`Range` or its dict form) checked against :data:`RANGE_LIMITS`,
     one line naming ``field_name``, the effect and the allowed range for the first bad one."""
-    ranges = {k: (v if isinstance(v, Range) else Range(**v) if isinstance(v, dict) else v) for k, v in ranges.items()}
+    if not isinstance(ranges, dict):
+        raise ValueError(f"adaptive config: {field_name} = {ranges!r} must map effect names to {{lo, hi, p, log}}")
+    ranges = {k: _range_of(k, v, field_name) for k, v in ranges.items()}
     unknown = sorted(set(ranges) - set(RANGE_LIMITS))
     if unknown:
         raise ValueError(f"adaptive config: {field_name}: unknown range(s) {unknown}; allowed: {', '.join(RANGE_LIMITS)}")
@@ -434,13 +431,14 @@ def mirror_half(batch: dict, history: int, rng: np.random.Generator) -> dict:
 class RandomizedVectorEnv(QuadrotorVectorEnv):
     """One vehicle family on the training course, every effect drawn per episode."""
 
-    def __init__(self, num_envs: int, vehicles: str, control_hz: float, config: AdaptiveConfig, family: str):
+    def __init__(self, num_envs: int, family: str, control_hz: float, config: AdaptiveConfig):
         steps_per_leg = max(1, int(round(config.leg_s * control_hz)))
         task = TrainingCourseTask(steps_per_leg, max_load=config.max_load, jump_radius=config.jump_m,
                                   first_target_radius=config.first_target_m, start_radius=config.start_m)
-        super().__init__(task, CoreConfig(control_hz, vehicles, dict(NEUTRAL_EFFECTS)), num_envs)
+        ranges = config.family_ranges(family)  # refuses an unknown family before anything is built
+        super().__init__(task, CoreConfig(control_hz, FAMILY_VEHICLES[family], dict(NEUTRAL_EFFECTS)), num_envs)
         self.adaptive = config
-        self.ranges = config.family_ranges(family)
+        self.ranges = ranges
         """The ranges this family (``"paper"`` or ``"agile"``) draws from (:meth:`AdaptiveConfig.family_ranges`)."""
         self.inertia_range = f"inertia_scale_{family}"
         self.randomizer = np.random.default_rng(0)
@@ -519,10 +517,9 @@ class AdaptiveTrainingEnv:
         self.config = config
         self.num_envs = num_envs
         self.parts = []
-        for (vehicles, hz, family), size in zip((("training", config.paper_hz, "paper"),
-                                                 ("agile", config.agile_hz, "agile")), sizes):
+        for (family, hz), size in zip((("paper", config.paper_hz), ("agile", config.agile_hz)), sizes):
             if size:
-                env = RandomizedVectorEnv(size, vehicles, hz, config, family)
+                env = RandomizedVectorEnv(size, family, hz, config)
                 self.parts.append((env, HistoryWindow(size, config.history, env.core.dt)))
         self.privileged = np.zeros((num_envs, PRIVILEGED_WIDTH), np.float32)
         self.periods = np.concatenate([np.full(env.num_envs, env.core.dt) for env, _ in self.parts])
