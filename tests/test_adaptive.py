@@ -726,14 +726,14 @@ def test_the_privileged_mirror_is_the_mirrored_flights_truth(vehicles, hz):
     assert truth[0][12 + faulty] == pytest.approx(0.6) and truth[1][12 + ACTION_SOURCE[faulty]] == pytest.approx(0.6)
 
 
-def _first_leg_flights(seed: int, **config):
-    """The fully learned pilot on 16 quiet training-course vehicles (every effect off) for 190 steps
-    at 40 Hz, inside the first 5 s leg (the target stays at the origin): per step the rewards, which
-    vehicles were flying, and the true measurement's observation and target distance."""
+def _first_leg_flights(seed: int, family: str = "paper", **config):
+    """The fully learned pilot on 16 quiet training-course vehicles of ``family`` (every effect off)
+    for 190 steps at 40 Hz, inside the first 5 s leg (the target stays at the origin): per step the
+    rewards, which vehicles were flying, and the true measurement's observation and target distance."""
     from quadrl import controllers
 
     quiet = {k: Range(r.lo, r.hi, p=0.0, log=r.log) for k, r in AdaptiveConfig().ranges.items()}
-    env = RandomizedVectorEnv(16, "paper", 40.0, AdaptiveConfig(ranges=quiet, **config))
+    env = RandomizedVectorEnv(16, family, 40.0, AdaptiveConfig(ranges=quiet, **config))
     obs, _ = env.reset(seed=seed)
     pilot = controllers.load("fully-learned", integral=False)
     pilot.reset(16, env.core.dt)
@@ -775,6 +775,23 @@ def test_the_rate_penalty_charges_body_rates_only_near_the_target():
     flying = plain["flying"]
     assert 0.1 < (by_hand[flying] > 0).mean() < 0.95  # both near and far occur
     np.testing.assert_allclose((charged["reward"] - plain["reward"])[flying], (-3.0 * 0.5 * by_hand)[flying], atol=1e-5)
+
+
+def test_the_agile_error_weight_charges_the_agile_family_alone():
+    """With ``agile_error_weight`` w a flying agile vehicle pays (w - 1) x its target distance per
+    50 ms more; the paper's vehicles' rewards and every flight are unchanged."""
+    plain, charged = _first_leg_flights(5, "agile"), _first_leg_flights(5, "agile", agile_error_weight=3.0)
+    np.testing.assert_array_equal(plain["obs"], charged["obs"])  # the weight changes the reward, not the flight
+    flying = plain["flying"]
+    assert flying.mean() > 0.3 and plain["distance"][flying].max() > 0.1  # flights away from the target occur
+    np.testing.assert_allclose((charged["reward"] - plain["reward"])[flying], (-2.0 * 0.5 * plain["distance"])[flying], atol=1e-5)
+    np.testing.assert_array_equal(_first_leg_flights(5)["reward"], _first_leg_flights(5, agile_error_weight=3.0)["reward"])
+
+
+@pytest.mark.parametrize("value", [0.0, 10.5, float("nan"), True])
+def test_a_bad_agile_error_weight_is_one_line(value):
+    with pytest.raises(ValueError, match=r"adaptive config: agile_error_weight = .* must be a number in \[0.1, 10\]"):
+        AdaptiveConfig(agile_error_weight=value)
 
 
 @pytest.mark.parametrize("value", [-0.1, 11.0, float("nan"), True, "1"])

@@ -423,8 +423,11 @@ def test_bad_warm_starts_get_one_line(tmp_path, capsys):
         TrainConfig("fully-learned", TINY, critic_warmup=-1)
     with pytest.raises(ValueError, match=r"initial_alpha = 0.0 must be a number in \[1e-06, 100\]"):
         SACConfig(initial_alpha=0.0)
+    with pytest.raises(ValueError, match=r"target_entropy = 5.0 must be a number in \[-64, 4\]"):
+        SACConfig(target_entropy=5.0)
     for argv, message in ((["--init-policy", str(tmp_path / "none.safetensors")], "--init-policy: policy file .* does not exist"),
                           (["--initial-alpha", "nan"], r"--initial-alpha = nan must be a number in \[1e-06, 100\]"),
+                          (["--target-entropy", "-65"], r"--target-entropy = -65.0 must be a number in \[-64, 4\]"),
                           (["--critic-warmup", "-3"], r"--critic-warmup = -3 must be an integer in \[0, 10000000\]")):
         try:
             code = main(["train", "--controller", "fully-learned", "--out", str(tmp_path / "z"), *argv])

@@ -269,6 +269,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         overrides["initial_alpha"] = args.initial_alpha
     if args.prior_weight:
         overrides["prior_weight"] = args.prior_weight
+    if args.target_entropy is not None:
+        overrides["target_entropy"] = args.target_entropy
     config = TrainConfig(controller=args.controller, sac=preset(args.preset, **overrides), seed=args.seed,
                          velocity_gains=args.velocity_gains, adaptive=adaptive, init_policy=args.init_policy,
                          critic_warmup=args.critic_warmup)
@@ -473,6 +475,9 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(tr, "--initial-alpha", type=float, default=None, check=checks.number(1e-6, 100.0),
          help="the entropy temperature the run starts at, 1e-06 to 100 (default 1, SPEC 7; a warm start: about where "
               "the policy's run ended, its metrics.csv's last alpha)")
+    _arg(tr, "--target-entropy", type=float, default=None, check=checks.number(-64.0, 4.0),
+         help="the policy's entropy (nats, its 4 actions together) the temperature is tuned to hold, -64 to 4 (default: "
+              "the preset's, -4; lower is a quieter exploring policy)")
     _arg(tr, "--prior-weight", type=float, default=0.0, check=checks.number(0.0, 100.0),
          help="with --init-policy: weight of the actor's pull back to the actions of the policy it began from, 0 to 100, "
               "times the critics' mean |Q| (default %(default)s: none; without it the shipped adaptive actor crashed "

@@ -162,6 +162,12 @@ class AdaptiveConfig:
     rate RMS is <= 0.15 rad/s, the last of its three conditions to hold on the first leg in 89 of 100
     flights (docs/adaptive.md, round 8); outside the radius rates are what a fast leg needs, so they are free.
     Fine-tuned with 1 at two training seeds, the seeds moved the course opposite ways (round 9)."""
+    agile_error_weight: float = 1.0
+    """Weight of the position error in the agile family's step penalty, the paper's weight being 1
+    (SPEC 3: ``|e_pos| + 0.1 |(phi, theta)| + 0.5 |e_psi|``) [chosen: 1, as every run before round
+    18 was trained]. The agile vehicles fly the payload course's 2 m legs at half RAPTOR's peak
+    speed (round 17); a heavier error term makes each second spent away from the target cost
+    more on them alone, the paper's vehicles' reward unchanged (docs/adaptive.md, round 18)."""
     ranges: dict = field(default_factory=_default_ranges)
     """Per-episode severities by name (:data:`RANGE_LIMITS`)."""
     agile_ranges: dict = field(default_factory=dict)
@@ -237,7 +243,8 @@ class AdaptiveConfig:
         for name, lo, hi in (("paper_hz", 1.0, 1000.0), ("agile_hz", 1.0, 1000.0), ("agile_share", 0.0, 1.0),
                              ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("start_m", 0.05, 1.0),
                              ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0), ("survival_bonus", 0.0, 10.0),
-                             ("arrival_bonus", 0.0, 10.0), ("rate_penalty", 0.0, 10.0), ("curriculum", 0.0, 1.0)):
+                             ("arrival_bonus", 0.0, 10.0), ("rate_penalty", 0.0, 10.0), ("curriculum", 0.0, 1.0),
+                             ("agile_error_weight", 0.1, 10.0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
@@ -450,6 +457,8 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         """The bonus per 50 ms at the target (``AdaptiveConfig.arrival_bonus``)."""
         self.rate_penalty = config.rate_penalty
         """The weight of the body-rate RMS near the target (``AdaptiveConfig.rate_penalty``)."""
+        self.extra_error_weight = config.agile_error_weight - 1.0 if family == "agile" else 0.0
+        """What this family's position-error weight adds to the paper's 1 (``AdaptiveConfig.agile_error_weight``)."""
 
     def seed_randomizer(self, seed: int) -> None:
         self.randomizer = np.random.default_rng([int(seed), 0x72616E64])
@@ -481,16 +490,20 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         self.core.effects["rpm_max"].set(index, {"rpm": cap})
 
     def step(self, actions):
+        targets_before = self.core.target_position.copy() if self.extra_error_weight else None
         obs, reward, terminated, truncated, info = super().step(actions)
         # The paper's step reward per 50 ms (DISCOUNT_PERIOD_S) plus the survival bonus and, at the
-        # target, the arrival bonus less the rate penalty; a crash stays -80. A vehicle reset at this
-        # step (reward 0) gets nothing. The target is the one after the step: a leg's new target
-        # pays and charges nothing yet.
+        # target, the arrival bonus less the rate penalty; less the agile family's extra error
+        # weight; a crash stays -80. A vehicle reset at this step (reward 0) gets nothing. The
+        # target is the one after the step: a leg's new target pays and charges nothing yet.
         flying = ~np.isin(self.core.failure, CRASH_CODES) & (self.core.steps > 0)
         scale = self.core.dt / DISCOUNT_PERIOD_S
         bonus = self.survival_bonus + (self.arrival_bonus * steady_at_target(self.core) if self.arrival_bonus else 0.0)
         if self.rate_penalty:
             bonus = bonus - self.rate_penalty * near_target_rate_rms(self.core)
+        if self.extra_error_weight:
+            same_leg = np.all(self.core.target_position == targets_before, axis=1)
+            bonus = bonus - self.extra_error_weight * np.where(same_leg, self.core.measurement.error_norm, 0.0)
         reward = np.where(flying, (reward + bonus) * scale, reward)
         return obs, reward, terminated, truncated, info
 

@@ -106,6 +106,9 @@ class SACConfig:
         alpha = self.initial_alpha
         if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not (math.isfinite(alpha) and 1e-6 <= alpha <= 100.0):
             raise ValueError(f"SAC config: initial_alpha = {alpha!r} must be a number in [1e-06, 100]")
+        entropy = self.target_entropy
+        if isinstance(entropy, bool) or not isinstance(entropy, (int, float)) or not (math.isfinite(entropy) and -64.0 <= entropy <= 4.0):
+            raise ValueError(f"SAC config: target_entropy = {entropy!r} must be a number in [-64, 4] (nats; 4 actions)")
         weight = self.prior_weight
         if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
             raise ValueError(f"SAC config: prior_weight = {weight!r} must be a number in [0, 100]")
