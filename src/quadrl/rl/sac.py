@@ -103,15 +103,10 @@ class SACConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value < 1.0):
                 raise ValueError(f"SAC config: {name} = {value!r} must be in (0, 1)")
-        alpha = self.initial_alpha
-        if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not (math.isfinite(alpha) and 1e-6 <= alpha <= 100.0):
-            raise ValueError(f"SAC config: initial_alpha = {alpha!r} must be a number in [1e-06, 100]")
-        entropy = self.target_entropy
-        if isinstance(entropy, bool) or not isinstance(entropy, (int, float)) or not (math.isfinite(entropy) and -64.0 <= entropy <= 4.0):
-            raise ValueError(f"SAC config: target_entropy = {entropy!r} must be a number in [-64, 4] (nats; 4 actions)")
-        weight = self.prior_weight
-        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not (math.isfinite(weight) and 0.0 <= weight <= 100.0):
-            raise ValueError(f"SAC config: prior_weight = {weight!r} must be a number in [0, 100]")
+        for name, lo, hi in (("initial_alpha", 1e-6, 100.0), ("target_entropy", -64.0, 4.0), ("prior_weight", 0.0, 100.0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"SAC config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
         if not 0.0 <= self.gamma < 1.0:
             raise ValueError(f"SAC config: gamma = {self.gamma!r} must be in [0, 1)")
         if not 0.0 < self.tau <= 1.0:
