@@ -229,11 +229,11 @@ def test_course_schedule_follows_the_seed():
     np.testing.assert_array_equal(ta.load_factor, tb.load_factor)
 
 
-@pytest.mark.parametrize("balanced", [False, True])
-def test_randomized_env_draws_conditions_per_episode_within_ranges(balanced):
+@pytest.mark.parametrize("balanced, hover", [(False, False), (True, False), (False, True)])
+def test_randomized_env_draws_conditions_per_episode_within_ranges(balanced, hover):
     """The effects within their ranges, and every loaded vehicle able to climb at its cap by the
-    feasibility check's count of motors (``AdaptiveConfig.balanced_lift``)."""
-    config = AdaptiveConfig(balanced_lift=balanced)
+    feasibility check's count of motors (``AdaptiveConfig.balanced_lift``, ``hover_lift``)."""
+    config = AdaptiveConfig(balanced_lift=balanced, hover_lift=hover)
     env = RandomizedVectorEnv(256, "paper", 40.0, config)
     env.seed_randomizer(0)
     env.reset(seed=0)
@@ -250,7 +250,8 @@ def test_randomized_env_draws_conditions_per_episode_within_ranges(balanced):
     cap = env.core.effects["rpm_max"].values["rpm"]
     fault = env.core.effects["motor_fault"].values["efficiency"]
     weight = env.core.task.loaded_mass(env.core) * GRAVITY
-    motors = 2.0 + 2.0 * fault if balanced else 3.0 + fault  # with the torques balanced, or the others at full
+    # every torque balanced (all four at the weak one's thrust), roll and pitch only, or the others at full
+    motors = 4.0 * fault if hover else 2.0 + 2.0 * fault if balanced else 3.0 + fault
     ratio = motors * v.thrust_coeff * cap**2 / weight
     empty_at_full_speed = motors * v.thrust_coeff * 10646.0**2 / (v.m * GRAVITY)
     assert np.all(ratio >= np.minimum(config.min_thrust_to_weight, empty_at_full_speed) * (1 - 1e-9))
@@ -275,6 +276,39 @@ def test_balanced_lift_lightens_loads_and_raises_caps_only_for_weak_motors():
     np.testing.assert_array_equal(load[1][healthy], load[0][healthy])
     np.testing.assert_array_equal(cap[1][healthy], cap[0][healthy])
     assert np.any(load[1] < load[0]) or np.any(cap[1] > cap[0])
+
+
+def test_hover_lift_makes_every_fault_episode_one_that_hovers():
+    """With ``hover_lift`` every loaded vehicle with a weak motor hovers at its cap with the margin,
+    all four motors at the weak one's thrust (``4 f``): the load is lightened and the cap raised first,
+    the weak motor strengthened only where the empty vehicle at the full cap still falls short, and
+    weak motors stay in the draw. Under ``balanced_lift`` (``2 + 2 f``) the same draws leave many
+    that cannot hover at all (docs/adaptive.md, round 19)."""
+    envs = {}
+    for rule in ("balanced_lift", "hover_lift"):
+        env = RandomizedVectorEnv(2048, "paper", 40.0, AdaptiveConfig(**{rule: True}))
+        env.seed_randomizer(0)
+        env.reset(seed=0)
+        envs[rule] = env.core
+    margins = {}
+    for rule, core in envs.items():
+        fault = core.effects["motor_fault"].values["efficiency"]
+        cap = core.effects["rpm_max"].values["rpm"]
+        lift = 4.0 * fault * core.vehicles.thrust_coeff * cap**2
+        margins[rule] = (fault, lift / (core.task.loaded_mass(core) * GRAVITY))
+    fault, margin = margins["hover_lift"]
+    weak = fault < 1.0
+    assert weak.mean() > 0.2 and np.percentile(fault[weak], 10) < 0.5
+    assert np.all(margin[weak] >= 1.3 * (1 - 1e-9))  # AdaptiveConfig's default min_thrust_to_weight
+    drawn = envs["balanced_lift"].effects["motor_fault"].values["efficiency"]
+    assert np.all(fault >= drawn) and np.any(fault > drawn) and np.array_equal(fault[drawn >= 1.0], drawn[drawn >= 1.0])
+    old_fault, old_margin = margins["balanced_lift"]
+    assert np.mean(old_margin[old_fault < 1.0] < 1.0) > 0.2
+    assert envs["hover_lift"].feasible().all() and not envs["balanced_lift"].feasible().all()  # the suite's own check agrees
+    with pytest.raises(ValueError, match="balanced_lift and hover_lift are two rules for the same lift check; set one"):
+        AdaptiveConfig(balanced_lift=True, hover_lift=True)
+    with pytest.raises(ValueError, match="hover_lift = 'no' must be true or false"):
+        AdaptiveConfig.from_dict({"hover_lift": "no"})
 
 
 def test_training_env_rows_privileged_and_discounts():

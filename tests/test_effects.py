@@ -10,8 +10,9 @@ import pytest
 import quadrl  # noqa: F401
 from quadrl.envs.effects import EFFECTS, PAPER_DISTURBANCES, effect_table, parse_disturbances
 from quadrl.envs.gym_envs import PayloadCourseVectorEnv, WaypointEnv, WaypointVectorEnv
+from quadrl.envs.tasks import PayloadCourseTask
 from quadrl.sim.motors import rpm_to_normalized
-from quadrl.sim.vehicle import GRAVITY
+from quadrl.sim.vehicle import GRAVITY, MAX_RPM, Vehicles
 
 HOVER_VEHICLE = {"d": 10.0, "r": 0.1, "L": 0.3, "m": 1.2}  # hovers at action 0 exactly
 
@@ -296,3 +297,44 @@ def test_overloaded_payload_is_flown_and_reported_infeasible():
     env = PayloadCourseVectorEnv(2, disturbances={"payload": [0.3, 20.0]})
     env.reset(seed=0, options={"vehicle": {"d": 10.0, "m": 1.0}})
     assert env.core.feasible().tolist() == [True, False]
+
+
+def test_a_weak_motor_is_infeasible_where_four_of_it_cannot_hover():
+    """A hover balances every torque, so all four motors give the weak one's thrust: the loaded
+    vehicle is feasible only with ``4 f`` motors' lift, not ``3 + f``. Checked against the physics:
+    with the four thrusts balanced at the weak motor's cap the loaded vehicle sinks exactly where
+    the check says infeasible."""
+    v = Vehicles(np.array([10.0]), np.array([0.1]), np.array([0.2]), np.array([1.0]))
+    loaded_weight = v.m[0] * PayloadCourseTask.PAYLOAD_MASS_FACTOR * GRAVITY
+    per_motor = v.thrust_coeff[0] * MAX_RPM**2
+    # efficiencies where 4 f falls short of the loaded weight while 3 + f clears it, and one above both
+    short = 0.98 * loaded_weight / (4 * per_motor)
+    ample = 1.02 * loaded_weight / (4 * per_motor)
+    assert (3 + short) * per_motor > loaded_weight and short < ample <= 1.0
+    env = PayloadCourseVectorEnv(2, disturbances={"motor_fault": {"efficiency": [short, ample], "motor": 2}})
+    env.reset(seed=0, options={"vehicle": {"d": 10.0, "r": 0.1, "L": 0.2, "m": 1.0}})
+    assert env.core.feasible().tolist() == [False, True]
+
+
+@pytest.mark.parametrize("weak", [0, 1, 2, 3])
+@pytest.mark.parametrize("efficiency", [0.3, 0.55, 0.9])
+def test_hover_motors_is_the_most_lift_with_every_torque_balanced(weak, efficiency):
+    """``hover_motors`` against the simulator's own rotor model: the largest collective thrust over
+    every choice of motor speeds up to the cap with zero roll, pitch and yaw torque (a linear
+    programme in the squared speeds) is ``4 f`` motors' worth, whichever motor is the weak one."""
+    from scipy.optimize import linprog
+
+    from quadrl.sim.dynamics import rotor_wrench
+    from quadrl.sim.vehicle import hover_motors
+
+    k_T, arm = 2e-8, 0.2
+    e = np.ones(4)
+    e[weak] = efficiency
+    # columns: the wrench (F, tau_x, tau_y, tau_z) of one motor at the cap, over one full motor's
+    # thrust there; the model is linear in the squared speed, the programme's variable (0 to 1)
+    full = k_T * MAX_RPM**2
+    wrench = np.array([rotor_wrench(k_T, arm, *(MAX_RPM * np.eye(4)[i]), *e) for i in range(4)]).T / full
+    best = linprog(-wrench[0], A_eq=wrench[1:], b_eq=np.zeros(3), bounds=[(0.0, 1.0)] * 4)
+    assert best.status == 0
+    np.testing.assert_allclose(-best.fun, hover_motors(efficiency), rtol=1e-7)
+    assert hover_motors(efficiency) < 3.0 + efficiency  # the rule it replaces claimed more

@@ -61,6 +61,23 @@ def test_below_the_reference_means_below_its_interval():
     assert below == {("latency", 1), ("motor_fault", 0.5)}
 
 
+def test_a_cell_whose_best_peer_is_within_the_margin_of_every_test_is_out_of_reach():
+    """A rate is a share of the feasible tests, so where the best peer flies more than 90% of them
+    no controller can be 10 points above it: the cell says so, and the summary names it."""
+    from quadrl.eval.separation import summary_lines
+
+    rows = _suite([0.98, 0.98, 0.90, 0.10], [1.0, 1.0, 1.0, 1.0])
+    fl = next(r for r in rows if (r["controller"], r["axis"], r["level"]) == ("fully-learned", "motor_fault", 0.3))
+    fl["success_rate"] = 0.905
+    result = separation(rows, "new")
+    cells = {(c["axis"], c["level"]): c for c in result["cells"]}
+    assert not cells[("motor_fault", 0.3)]["attainable"] and not cells[("motor_fault", 0.3)]["met"]  # 100 vs 90.5
+    assert cells[("motor_fault", 0.5)]["attainable"] and cells[("motor_fault", 0.5)]["met"]  # 100 vs 77: in reach
+    assert (result["met"], result["cells_attainable"], result["cells_total"]) == (3, 3, 4)
+    assert "out of any controller's reach, the best within 10 points of 100%: motor_fault 0.3 (best 90%)" in summary_lines(result)[0]
+    assert "reach" not in summary_lines(separation(_suite([0.98] * 4, [0.95] * 4), "new"))[0]
+
+
 def test_infeasible_levels_and_missing_peers():
     rows = _suite([0.98, 0.98, float("nan"), 0.10], [0.95, 0.95, 0.86, 0.57])
     result = separation(rows, "new")

@@ -113,6 +113,29 @@ def test_a_reshipped_policy_is_flown_again(tmp_path, monkeypatch):
     assert pid.key == pid_key  # the PID's own shipped gains did not change
 
 
+def test_a_job_counted_by_an_older_rule_is_flown_again(tmp_path, monkeypatch):
+    # The motor fault's tests are counted by the hover rule since round 19 (AXES' ``counting``): a
+    # job file written under one counting version fails the key under another, and one of an axis
+    # whose counting never changed keeps its key.
+    import dataclasses
+
+    import quadrl.eval.stress as stress
+    from quadrl.io import write_json
+
+    fault = Job("hover", "motor_fault", (0.5,), 2, "payload-experiment", None, 0)
+    noise = Job("hover", "noise", (0.05,), 2, "payload-experiment", None, 0)
+    for job in (fault, noise):
+        write_json(job_path(tmp_path, job), {"job": job.identity(), "key": job.key, "wall_time_s": 0.0,
+                                             "counts": [{"tests": 2, "successes": 2}]})
+    assert stress.AXES["motor_fault"].counting == 2 and stress.AXES["noise"].counting == 1
+    noise_key = noise.key
+    older = {**stress.AXES, "motor_fault": dataclasses.replace(stress.AXES["motor_fault"], counting=1)}
+    monkeypatch.setattr(stress, "AXES", older)
+    assert load_job(job_path(tmp_path, fault), fault) is None
+    assert "counted by an older rule" in job_problem(job_path(tmp_path, fault), fault)[1]
+    assert noise.key == noise_key and load_job(job_path(tmp_path, noise), noise) is not None
+
+
 def test_wilson_interval():
     lo, hi = wilson(50, 100)
     assert lo == pytest.approx(0.4038, abs=1e-4) and hi == pytest.approx(0.5962, abs=1e-4)

@@ -27,6 +27,7 @@ from quadrl.sim.vehicle import (
     Vehicles,
     fixed_vehicle,
     get_distribution,
+    hover_motors,
     outside_envelope,
 )
 
@@ -203,12 +204,13 @@ class QuadrotorCore:
 
     def feasible(self) -> np.ndarray:
         """``(N,)`` whether each vehicle, at its heaviest in this episode, can hover with its motor
-        cap and motor efficiencies (SPEC 10: the robustness suite counts the others as infeasible)."""
+        cap and motor efficiencies (SPEC 10: the robustness suite counts the others as infeasible).
+        A hover balances every torque, so a weak motor limits all four (:func:`hover_motors`)."""
         cap = self.effects["rpm_max"].values["rpm"] if "rpm_max" in self.effects else self.sim.motor_cap
-        efficiency = np.full(self.n, 4.0)
+        motors = np.full(self.n, 4.0)
         if "motor_fault" in self.effects:
-            efficiency = 3.0 + self.effects["motor_fault"].values["efficiency"]
-        lift = efficiency * self.vehicles.thrust_coeff * np.minimum(cap, self.sim.motor_cap.max()) ** 2
+            motors = hover_motors(self.effects["motor_fault"].values["efficiency"])
+        lift = motors * self.vehicles.thrust_coeff * np.minimum(cap, self.sim.motor_cap.max()) ** 2
         return lift > self.task.loaded_mass(self) * GRAVITY
 
     # ----------------------------------------------------------------------------- reset

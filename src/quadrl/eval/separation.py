@@ -68,8 +68,11 @@ def separation(rows: list[dict], controller: str, *, peers: tuple[str, ...] = PE
             best_rate = known[best] if best else float("nan")
             # 0.57 - 0.47 is 0.09999999999999998 in binary floating point: round before comparing.
             met = not math.isnan(rate) and best is not None and round(rate - best_rate, 9) >= margin
+            # A rate is a share of the feasible tests: where the best peer is within the margin
+            # of all of them, no controller can meet the cell.
+            attainable = best is not None and round(best_rate + margin, 9) <= 1.0
             cells.append({"axis": axis, "level": level, "success_rate": rate, "best_peer": best,
-                          "best_peer_rate": best_rate, "met": met})
+                          "best_peer_rate": best_rate, "met": met, "attainable": attainable})
         for level in levels:
             rate, ref = _rate(by_cell[(controller, axis, level)]), by_cell[(reference, axis, level)]
             low = float(ref["ci_low"])
@@ -79,7 +82,7 @@ def separation(rows: list[dict], controller: str, *, peers: tuple[str, ...] = PE
                               "reference_rate": _rate(ref), "reference_ci_low": low})
     return {"controller": controller, "peers": list(peers), "reference": reference, "margin": margin,
             "hardest": hardest, "met": sum(c["met"] for c in cells), "cells_total": len(cells),
-            "cells": cells, "below_reference": below}
+            "cells_attainable": sum(c["attainable"] for c in cells), "cells": cells, "below_reference": below}
 
 
 def separations(rows: list[dict], **options) -> dict[str, dict]:
@@ -104,9 +107,12 @@ def summary_lines(result: dict) -> list[str]:
     met = [f"{c['axis']} {c['level']:g} ({c['success_rate']:.0%} vs {c['best_peer_rate']:.0%})" for c in result["cells"] if c["met"]]
     below = [f"{b['axis']} {b['level']:g} ({b['success_rate']:.0%} vs {b['reference_rate']:.0%}, interval from "
              f"{b['reference_ci_low']:.0%})" for b in result["below_reference"]]
+    out_of_reach = [f"{c['axis']} {c['level']:g} (best {c['best_peer_rate']:.0%})" for c in result["cells"] if not c["attainable"]]
     name, n = result["controller"], result["hardest"]
+    reach = (f"; out of any controller's reach, the best within {result['margin'] * 100:g} points of 100%: " + _listed(out_of_reach)
+             if out_of_reach else "")
     return [f"{name}: {result['met']} of {result['cells_total']} cells (the {n} hardest levels of each axis) at least "
-            f"{result['margin'] * 100:g} points above the best of {', '.join(result['peers'])}" + (": " + _listed(met) if met else ""),
+            f"{result['margin'] * 100:g} points above the best of {', '.join(result['peers'])}" + (": " + _listed(met) if met else "") + reach,
             f"{name}: below {result['reference']} by more than its interval at " + (_listed(below) if below else "no level")]
 
 

@@ -47,6 +47,10 @@ class Axis:
     setting: Callable[[Any], dict]
     """Level(s) -> the effect mapping added to the paper's pair (a level may be an array)."""
     integer: bool = False
+    counting: int = 1
+    """Version of the rule this axis' tests are counted by (which are infeasible): a job file of
+    another version is flown again. The motor fault's is 2 since round 19 (a weak motor limits all
+    four in a hover, :func:`quadrl.sim.vehicle.hover_motors`; before, ``3 + f`` motors' worth)."""
 
     def effects(self, level) -> dict:
         return {**PAPER_DISTURBANCES, **self.setting(level)}
@@ -68,7 +72,7 @@ AXES: dict[str, Axis] = {
         Axis("gust", (0.0, 0.05, 0.1, 0.15), "std, fraction of the weight",
              "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),
         Axis("motor_fault", (1.0, 0.8, 0.6, 0.5, 0.4, 0.3), "efficiency of one motor",
-             "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}),
+             "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}, counting=2),
         Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6000.0, 5500.0, 5000.0), "RPM",
              "motor speed cap (paper model 10646)", lambda v: {"rpm_max": v}),
         Axis("inertia_scale", (1.0, 0.5, 0.2, 0.1, 0.05, 0.02), "factor on every inertia term",
@@ -263,6 +267,8 @@ class Job:
         shipped = [_file_digest(str(p)) for p in shipped_files(self.controller)]
         if shipped:
             identity["shipped_sha256"] = shipped
+        if AXES[self.axis].counting > 1:  # the files of the axes whose counting never changed stay valid
+            identity["counting"] = AXES[self.axis].counting
         return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
 
     @property
@@ -396,7 +402,8 @@ def job_problem(path: Path, job: Job) -> tuple[dict | None, str | None]:
     if not isinstance(record, dict) or record.get("job") != json.loads(json.dumps(job.identity())):
         return None, "another job (controller, axis, levels, tests, vehicles, rate, seed or files)"
     if record.get("key") != job.key:
-        return None, "flown with other files (the policy or gains it names, or the shipped ones, have changed since)"
+        return None, ("flown with other files (the policy or gains it names, or the shipped ones, have changed since) "
+                      "or counted by an older rule")
     counts = record.get("counts")
     if not isinstance(counts, list) or len(counts) != len(job.levels) or any(
             not isinstance(c, dict) or c.get("tests") != job.tests for c in counts):

@@ -22,7 +22,7 @@ from quadrl.envs.tasks import near_target_rate_rms, steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
 from quadrl.policy.history import check_history, input_width, period_entry
 from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table, symmetry_from_metadata
-from quadrl.sim.vehicle import GRAVITY, MAX_RPM
+from quadrl.sim.vehicle import GRAVITY, MAX_RPM, hover_motors
 
 PRIVILEGED_WIDTH = 18
 """Columns of :func:`privileged_features`."""
@@ -188,8 +188,17 @@ class AdaptiveConfig:
     (the weak motor's opposite matched to it: ``2 + 2 f`` motors of lift, ``f`` the weak one's
     efficiency) in the ``min_thrust_to_weight`` check, instead of every other motor at its cap
     (``3 + f``), which admits loads and caps that cannot be flown level (docs/adaptive.md, round 5). The yaw
-    torque is left unbalanced, as a vehicle with a weak motor must let its yaw go. False [chosen:
-    as round 4 was trained; measured on in round 6 at two training seeds, which disagree: docs/adaptive.md]."""
+    torque is left unbalanced. False [chosen: as round 4 was trained; measured on in round 6 at two
+    training seeds, which disagree: docs/adaptive.md]."""
+    hover_lift: bool = False
+    """Count the lift a vehicle with a weak motor has in a hover, every torque balanced, in the
+    ``min_thrust_to_weight`` check: the roll and pitch balance match the weak motor's opposite to it
+    and the yaw balance the other pair to those two, ``4 f`` motors of lift. This is the lift the
+    course asks for (a waypoint counts only with the yaw held, SPEC 5), so a fault episode
+    :attr:`balanced_lift` admits can still be one no controller flies: with the shipped recipe 32%
+    of them are (docs/adaptive.md, round 19). Where even the empty vehicle at the full cap falls
+    short, the weak motor is strengthened to the weakest that hovers with the margin. False
+    [chosen: as every run before round 19 was trained]; exclusive with ``balanced_lift``."""
     mirror: bool = False
     """Train on the half-turn mirror images as well (:mod:`quadrl.policy.symmetry`,
     :func:`mirror_half`): every minibatch has a random half of its transitions mirrored, the
@@ -262,9 +271,11 @@ class AdaptiveConfig:
         if self.teacher_channels not in TEACHER_CHANNELS:
             raise ValueError(f"adaptive config: teacher_channels = {self.teacher_channels!r} must be one of "
                              f"{', '.join(map(repr, TEACHER_CHANNELS))}")
-        for name in ("integral", "balanced_lift", "mirror", "teacher_filter"):
+        for name in ("integral", "balanced_lift", "hover_lift", "mirror", "teacher_filter"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
+        if self.balanced_lift and self.hover_lift:
+            raise ValueError("adaptive config: balanced_lift and hover_lift are two rules for the same lift check; set one")
         ranges = _checked_ranges("ranges", self.ranges)
         object.__setattr__(self, "ranges", {**_default_ranges(), **ranges} if set(ranges) != set(RANGE_LIMITS) else ranges)
         if isinstance(self.agile_ranges, dict) and "inertia_scale_paper" in self.agile_ranges:
@@ -333,11 +344,14 @@ def _checked_ranges(field_name: str, ranges: dict) -> dict[str, Range]:
     return ranges
 
 
-def usable_motors(efficiency: np.ndarray, balanced: bool) -> np.ndarray:
+def usable_motors(efficiency: np.ndarray, balanced: bool, hover: bool = False) -> np.ndarray:
     """Motors' worth of lift at the cap with one motor at ``efficiency``: the other three at full
-    (``3 + f``), or with the weak motor's opposite matched for the roll and pitch balance
-    (``2 + 2 f``; :attr:`AdaptiveConfig.balanced_lift`)."""
+    (``3 + f``), with the weak motor's opposite matched for the roll and pitch balance (``2 + 2 f``;
+    :attr:`AdaptiveConfig.balanced_lift`), or with every torque balanced as in a hover (``4 f``;
+    :attr:`AdaptiveConfig.hover_lift`, :func:`quadrl.sim.vehicle.hover_motors`)."""
     f = np.minimum(efficiency, 1.0)
+    if hover:
+        return hover_motors(f)
     return 2.0 + 2.0 * f if balanced else 3.0 + f
 
 
@@ -482,12 +496,16 @@ class RandomizedVectorEnv(QuadrotorVectorEnv):
         # able to climb (thrust-to-weight >= min_thrust_to_weight); a load beyond that is lightened,
         # then a cap too low for it is raised.
         v, task, ratio = self.core.vehicles, self.core.task, self.adaptive.min_thrust_to_weight
-        lift_per_rpm2 = usable_motors(fault, self.adaptive.balanced_lift) * v.thrust_coeff[index]
+        hover = self.adaptive.hover_lift
+        lift_per_rpm2 = usable_motors(fault, self.adaptive.balanced_lift, hover) * v.thrust_coeff[index]
         empty_weight = task.empty_mass[index] * GRAVITY
         task.load_factor[index] = np.clip(lift_per_rpm2 * MAX_RPM**2 / (ratio * empty_weight), 1.0, task.load_factor[index])
         needed = np.sqrt(ratio * task.load_factor[index] * empty_weight / lift_per_rpm2)
         cap = np.clip(np.maximum(cap_share * MAX_RPM, needed), None, MAX_RPM)
         self.core.effects["rpm_max"].set(index, {"rpm": cap})
+        if hover:  # still short, empty at the full cap: the weakest motor that hovers with the margin
+            weakest = ratio * task.load_factor[index] * empty_weight / (hover_motors(1.0) * v.thrust_coeff[index] * cap**2)
+            self.core.effects["motor_fault"].values["efficiency"][index] = np.minimum(np.maximum(fault, weakest), 1.0)
 
     def step(self, actions):
         targets_before = self.core.target_position.copy() if self.extra_error_weight else None

@@ -41,6 +41,19 @@ def thrust_coefficient(diameter_in: np.ndarray | float) -> np.ndarray:
     return _THRUST_A * d**3.5 / np.sqrt(PROP_PITCH_IN) * (_THRUST_B * PROP_PITCH_IN)
 
 
+def hover_motors(efficiency) -> np.ndarray:
+    """Motors' worth of lift a vehicle can hover with when its weakest motor has ``efficiency``
+    (each motor's thrust and yaw reaction scaled by its own; SPEC 10): ``4 f``.
+
+    Why not ``3 + f``. A hover holds every torque at zero, and for the plus frame of SPEC 1
+    (``tau = (L (T1 - T3), L (T2 - T4), b (T1 - T2 + T3 - T4))``) that means ``T1 = T3``, ``T2 = T4`` and
+    ``T1 + T3 = T2 + T4``: all four thrusts equal, so none can exceed what the weakest gives at the
+    cap. The same holds for a flight's average between two steady moments (the torques' averages
+    are the change of angular momentum over the time, which is small), so a vehicle below this lift
+    sinks on average wherever it yaws level (docs/adaptive.md, round 19)."""
+    return 4.0 * np.minimum(np.asarray(efficiency, dtype=np.float64), 1.0)
+
+
 def inertia_diagonal(mass_kg: np.ndarray, hub_radius_m: np.ndarray, arm_m: np.ndarray) -> np.ndarray:
     """Diagonal inertia ``(Ixx, Iyy, Izz)`` (kg m^2), shape ``(N, 3)``.
 
