@@ -74,7 +74,12 @@ def test_a_cell_whose_best_peer_is_within_the_margin_of_every_test_is_out_of_rea
     assert not cells[("motor_fault", 0.3)]["attainable"] and not cells[("motor_fault", 0.3)]["met"]  # 100 vs 90.5
     assert cells[("motor_fault", 0.5)]["attainable"] and cells[("motor_fault", 0.5)]["met"]  # 100 vs 77: in reach
     assert (result["met"], result["cells_attainable"], result["cells_total"]) == (3, 3, 4)
-    assert "out of any controller's reach, the best within 10 points of 100%: motor_fault 0.3 (best 90%)" in summary_lines(result)[0]
+    assert ("out of any controller's reach (the best within 10 points of 100%, or no feasible test): motor_fault 0.3 (best 90%)"
+            in summary_lines(result)[0])
+    for r in rows:  # a level where every test was infeasible: no rate, so no claim either way
+        if (r["axis"], r["level"]) == ("motor_fault", 0.3):
+            r["success_rate"] = float("nan")
+    assert summary_lines(separation(rows, "new"))[0].endswith("motor_fault 0.3 (no feasible test)")
     assert "reach" not in summary_lines(separation(_suite([0.98] * 4, [0.95] * 4), "new"))[0]
 
 

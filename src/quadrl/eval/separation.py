@@ -107,10 +107,11 @@ def summary_lines(result: dict) -> list[str]:
     met = [f"{c['axis']} {c['level']:g} ({c['success_rate']:.0%} vs {c['best_peer_rate']:.0%})" for c in result["cells"] if c["met"]]
     below = [f"{b['axis']} {b['level']:g} ({b['success_rate']:.0%} vs {b['reference_rate']:.0%}, interval from "
              f"{b['reference_ci_low']:.0%})" for b in result["below_reference"]]
-    out_of_reach = [f"{c['axis']} {c['level']:g} (best {c['best_peer_rate']:.0%})" for c in result["cells"] if not c["attainable"]]
+    out_of_reach = [f"{c['axis']} {c['level']:g} (" + ("no feasible test" if c["best_peer"] is None else f"best {c['best_peer_rate']:.0%}") + ")"
+                    for c in result["cells"] if not c["attainable"]]
     name, n = result["controller"], result["hardest"]
-    reach = (f"; out of any controller's reach, the best within {result['margin'] * 100:g} points of 100%: " + _listed(out_of_reach)
-             if out_of_reach else "")
+    reach = (f"; out of any controller's reach (the best within {result['margin'] * 100:g} points of 100%, or no feasible test): "
+             + _listed(out_of_reach) if out_of_reach else "")
     return [f"{name}: {result['met']} of {result['cells_total']} cells (the {n} hardest levels of each axis) at least "
             f"{result['margin'] * 100:g} points above the best of {', '.join(result['peers'])}" + (": " + _listed(met) if met else "") + reach,
             f"{name}: below {result['reference']} by more than its interval at " + (_listed(below) if below else "no level")]

@@ -71,7 +71,7 @@ AXES: dict[str, Axis] = {
              "steady horizontal wind, direction drawn per test", lambda v: {"wind": {"strength": v}}),
         Axis("gust", (0.0, 0.05, 0.1, 0.15), "std, fraction of the weight",
              "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),
-        Axis("motor_fault", (1.0, 0.8, 0.6, 0.5, 0.4, 0.3), "efficiency of one motor",
+        Axis("motor_fault", (1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.25, 0.2), "efficiency of one motor",
              "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}, counting=2),
         Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6000.0, 5500.0, 5000.0), "RPM",
              "motor speed cap (paper model 10646)", lambda v: {"rpm_max": v}),
@@ -91,7 +91,10 @@ puts their end (200 tests at seed 0): payload, latency, wind and rpm_max ended w
 motor_delay went one level past the first below 50% (0.9, where every controller fails) and gust
 two (0.15, the cascade 34%), so 0.95 and 0.2, 0.3 (every controller at 0-4.5%) are gone. Averaged
 over the diagonal reflections as well, the adaptive controller held 53% at a payload of 3.5, so
-that ladder goes on to 4.0 (44%; 4.5: 28%)."""
+that ladder goes on to 4.0 (44%; 4.5: 28%). Counted by the hover rule (round 19: a weak motor
+limits all four, so 63% of the tests at 0.3 are infeasible), the best controller still flew 81%
+of the feasible tests at 0.3, so the motor-fault ladder goes on to 0.2 (the fixed-vehicle policy
+at 0.25 / 0.2: 63 / 35%, of 52 and 23 feasible tests; at 0.15 3 are)."""
 
 DEFAULT_TESTS = 200
 """Tests per controller, axis and level [SPEC 10: N tests, default 200]."""
