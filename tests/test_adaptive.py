@@ -311,6 +311,20 @@ def test_hover_lift_makes_every_fault_episode_one_that_hovers():
         AdaptiveConfig.from_dict({"hover_lift": "no"})
 
 
+def test_the_fault_episode_benchmark_counts_the_episodes_that_cannot_hover(benchmark_script):
+    """``benchmarks/fault_episode_margins.py``: under ``balanced_lift`` part of the weak-motor
+    episodes cannot hover, more of them the weaker the motor; under ``hover_lift`` none."""
+    margins = benchmark_script("fault_episode_margins").hover_margins
+    for config, expect_some in ((AdaptiveConfig(balanced_lift=True), True), (AdaptiveConfig(hover_lift=True), False)):
+        efficiency, margin = margins(config, "paper", 512, 3)
+        weak = efficiency < 1.0
+        assert 0.2 < weak.mean() < 0.8 and np.all(margin > 0)
+        short = margin[weak] < 1.0
+        assert short.any() == expect_some
+        if expect_some:
+            assert np.mean(short[efficiency[weak] < 0.5]) > np.mean(short[efficiency[weak] >= 0.7])
+
+
 def test_training_env_rows_privileged_and_discounts():
     env = AdaptiveTrainingEnv(6, SHORT)
     rows, _ = env.reset(seed=2)

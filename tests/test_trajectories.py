@@ -61,24 +61,13 @@ def test_the_actions_are_the_controllers_commands_and_old_files_read_without_the
     assert len(back) == 2 and all(ACTION_KEY not in t for t in back)
 
 
-def _benchmark(name: str):
-    """The script ``benchmarks/NAME.py`` as a module (the benchmarks are scripts, not a package)."""
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_the_course_legs_script_splits_each_flight_at_its_targets(tmp_path):
+def test_the_course_legs_script_splits_each_flight_at_its_targets(tmp_path, benchmark_script):
     """``benchmarks/course_legs.py`` on a real course file: its split of each successful flight
     gives the legs ``quadrl evaluate`` recorded in ``tests.csv``, which add up to the completion."""
     out = tmp_path / "course"
     assert main(["evaluate", "--controller", "fully-learned", "--task", "payload", "--successes", "3", "--max-tests", "6",
                      "--trajectories", "--out", str(out), "--quiet"]) == 0
-    legs = _benchmark("course_legs")
+    legs = benchmark_script("course_legs")
     with open(out / "tests.csv", newline="") as f:
         recorded = {int(r["test"]): r for r in csv.DictReader(f) if r["success"] == "True"}
     flights = [f for f in read_trajectories(out / "trajectories.npz") if f["success"]]
@@ -97,14 +86,14 @@ def test_the_course_legs_script_splits_each_flight_at_its_targets(tmp_path):
     assert [sum(r["last_condition"].values()) for r in rows] == [len(flights)] * 3
 
 
-def test_the_approach_speed_script_reads_what_the_waypoint_flights_did(tmp_path):
+def test_the_approach_speed_script_reads_what_the_waypoint_flights_did(tmp_path, benchmark_script):
     """``benchmarks/approach_speed.py`` on a real waypoint file: each flight's start distance is
     the one ``tests.csv`` has, the time to within 0.15 m is a step at which the flight is within it
     and none before is, and the peak speed is at least the mean speed of the way there."""
     out = tmp_path / "waypoint"
     assert main(["evaluate", "--controller", "fully-learned", "--task", "waypoint", "--successes", "4", "--max-tests", "4",
                  "--trajectories", "--out", str(out), "--quiet"]) == 0
-    speed = _benchmark("approach_speed")
+    speed = benchmark_script("approach_speed")
     flights = read_trajectories(out / "trajectories.npz")
     assert len(flights) == 4
     for flight in flights:
