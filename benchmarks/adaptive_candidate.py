@@ -37,8 +37,8 @@ from quadrl.policy.file import load_policy
 EVALUATIONS = (("course", "payload", None), ("waypoint", "waypoint", None),
                ("agile-payload", "payload", "agile-payload"), ("agile-waypoint", "waypoint", "agile-waypoint"))
 """(name, task, vehicle set) of the evaluations a candidate flies."""
-WEAK_MOTOR = (0.6, 0.5, 0.4, 0.3)
-"""The weak-motor levels of the row [chosen: the motor_fault ladder's last four, where rounds 14-16 differ]."""
+WEAK_MOTOR = (0.6, 0.5, 0.4, 0.3, 0.25, 0.2)
+"""The weak-motor levels of the row [chosen: the motor_fault ladder from 0.6 on, where rounds 14-19 differ]."""
 HISTORY_CELLS = (("latency", 4.0), ("motor_delay", 0.85), ("noise", 0.2), ("payload", 3.5), ("inertia_scale", 0.05))
 """Stress levels of the row [chosen: where the history flies what the paper's controllers cannot, and a
 teacher's style has cost it (docs/adaptive.md, rounds 14-16)]."""

@@ -75,6 +75,8 @@ INTEGRAL_HELP = ("learned controllers: fly the network alone, as the paper does,
                  "removes its steady-state offset (default: with it)")
 SYMMETRY_HELP = ("learned controllers: fly the network as trained, without the mirror average its policy file asks "
                  "for (the shipped adaptive one: quadrl.policy.symmetry; default: as the file says)")
+ALLOCATION_HELP = ("learned controllers: send the motor commands as the network gives them, without the motor "
+                   "allocation its policy file asks for (quadrl.policy.allocation; default: as the file says)")
 POLICY_HELP = ("a policy file of `quadrl train` (policy.safetensors) for a learned controller (fully-learned, fixed, "
                "cascade, adaptive); refused for the others (default: the controller's shipped policy)")
 GAINS_HELP = ("a gains file of `quadrl tune` or a shipped name (paper-pose, ...) for pose-pid or velocity-pid, or for "
@@ -88,12 +90,13 @@ def validate_controller_files(args: argparse.Namespace) -> None:
     args.loaded_controller = None
     integral = not getattr(args, "no_integral", False)
     symmetry = not getattr(args, "no_symmetry", False)
-    if args.policy is None and args.gains is None and integral and symmetry:
+    allocation = not getattr(args, "no_allocation", False)
+    if args.policy is None and args.gains is None and integral and symmetry and allocation:
         return
     from quadrl.eval.stress import load_controller
 
     args.loaded_controller = load_controller(args.controller, args.policy, args.gains, integral=integral,
-                                             symmetry=symmetry)
+                                             symmetry=symmetry, allocation=allocation)
 
 
 def _input_path(option: str, value):
@@ -418,6 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(ev, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
     _arg(ev, "--no-integral", action="store_true", help=INTEGRAL_HELP)
     _arg(ev, "--no-symmetry", action="store_true", help=SYMMETRY_HELP)
+    _arg(ev, "--no-allocation", action="store_true", help=ALLOCATION_HELP)
     _arg(ev, "--trajectories", action="store_true", help="also write every flight's trajectory (trajectories.npz, the format of quadrl.eval.trajectories)")
     _arg(ev, "--out", default=None, check=checks.output_dir,
          help="output folder, created if missing (default results/evaluate/CONTROLLER-TASK[-disturbed])")
@@ -535,6 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     _arg(rd, "--gains", default=None, metavar="PATH", check=_input_path, help=GAINS_HELP)
     _arg(rd, "--no-integral", action="store_true", help=INTEGRAL_HELP)
     _arg(rd, "--no-symmetry", action="store_true", help=SYMMETRY_HELP)
+    _arg(rd, "--no-allocation", action="store_true", help=ALLOCATION_HELP)
     _arg(rd, "--out", default="flight.gif", check=checks.output_file, help="GIF to write, its folder created if missing (default %(default)s)")
     rd.set_defaults(func=cmd_render, validate=validate_controller_files)
 

@@ -17,10 +17,10 @@ from quadrl.controllers.pose_pid import DEFAULT_POSE_GAINS, DEFAULT_VELOCITY_GAI
 
 
 def _learned(name: str) -> Callable[..., Controller]:
-    def factory(policy=None, integral=True, symmetry=True) -> Controller:
+    def factory(policy=None, integral=True, symmetry=True, allocation=True) -> Controller:
         from quadrl.controllers.learned import LearnedController  # imports torch only when needed
 
-        return LearnedController(name, policy, integral=integral, symmetry=symmetry)
+        return LearnedController(name, policy, integral=integral, symmetry=symmetry, allocation=allocation)
 
     return factory
 
@@ -91,7 +91,7 @@ def _keywords(factory: Callable[..., Controller]) -> list[str] | None:
 
 def load(name: str, **kwargs) -> Controller:
     """A ready controller by name (see :func:`available`); ``kwargs`` go to its factory
-    (``gains=`` for the PIDs; ``policy=``, ``integral=`` and ``symmetry=`` for the learned controllers)."""
+    (``gains=`` for the PIDs; ``policy=``, ``integral=``, ``symmetry=`` and ``allocation=`` for the learned controllers)."""
     try:
         factory = _FACTORIES[name]
     except (KeyError, TypeError):  # TypeError: an unhashable name

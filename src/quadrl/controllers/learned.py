@@ -27,6 +27,7 @@ from quadrl.controllers.velocity_commands import velocity_to_motors
 from quadrl.policy.actor import Actor
 from quadrl.policy.file import ACT_DIM, as_policy_path, load_policy, shipped_policy_path
 from quadrl.policy.inputs import ActorInputs
+from quadrl.policy.allocation import AllocationSettings, MotorAllocation
 from quadrl.policy.integral import IntegralSettings, PositionIntegral
 from quadrl.policy.symmetry import averaged_actions, mirror_tables, symmetry_from_metadata
 
@@ -89,16 +90,22 @@ class LearnedController:
     alone, as the paper does.
 
     ``symmetry`` (default True): average the network with its mirror image where the policy file
-    asks for it (:mod:`quadrl.policy.symmetry`); False flies the network as trained."""
+    asks for it (:mod:`quadrl.policy.symmetry`); False flies the network as trained.
+
+    ``allocation`` (default True): re-scale the motor commands by in-flight estimates of the
+    motors' efficiencies where the policy file asks for it (:mod:`quadrl.policy.allocation`);
+    False sends the commands as they are."""
 
     def __init__(self, name: str = "fully-learned", policy: str | Path | None = None, integral: bool = True,
-                 symmetry: bool = True):
+                 symmetry: bool = True, allocation: bool = True):
         if name not in LEARNED:
             raise ValueError(f"learned controller {name!r} must be one of {LEARNED}")
         if not isinstance(integral, (bool, np.bool_)):
             raise ValueError(f"integral = {integral!r} must be True or False")
         if not isinstance(symmetry, (bool, np.bool_)):
             raise ValueError(f"symmetry = {symmetry!r} must be True or False")
+        if not isinstance(allocation, (bool, np.bool_)):
+            raise ValueError(f"allocation = {allocation!r} must be True or False")
         self.name = name
         path = shipped_policy_path(name) if policy is None else as_policy_path(policy)
         if policy is None and not path.exists() and name not in PAPER_LEARNED:
@@ -117,6 +124,11 @@ class LearnedController:
         ``"half-turn+diagonals"``, :mod:`quadrl.policy.symmetry`) where ``symmetry`` is True, else None."""
         self.mirror = mirror_tables(self.symmetry, self.history) if self.symmetry is not None else None
         """The maps the network is averaged over besides the identity (:func:`~quadrl.policy.symmetry.mirror_tables`), or None."""
+        asked_allocation = AllocationSettings.from_metadata(self.metadata, where=f"policy file {path}")
+        self.allocation_settings = asked_allocation if allocation else None
+        """The motor allocation's K and F where the policy file asks for one and ``allocation`` is True, else None."""
+        self.allocation: MotorAllocation | None = None
+        """The motors' efficiency estimates of the flights since :meth:`reset` (None without an allocation)."""
         self.inputs: ActorInputs | None = None
         self.n: int | None = None
 
@@ -130,6 +142,7 @@ class LearnedController:
         self.n = n
         self.inputs = ActorInputs(n, dt, history=self.history, integral=self.use_integral,
                                   settings=self.integral_settings)
+        self.allocation = None if self.allocation_settings is None else MotorAllocation(n, dt, self.allocation_settings)
         if self.pid is not None:
             self.pid.reset(n, dt)
 
@@ -145,7 +158,6 @@ class LearnedController:
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         obs = check_observations(obs, self.n, self.name)
         action = self.actions(self.inputs.rows(obs))
-        self.inputs.acted(action)
-        if self.pid is None:
-            return action
-        return velocity_to_motors(self.pid, obs, action, targets)
+        self.inputs.acted(action)  # the window holds the policy's own commands, not the re-scaled ones
+        motors = action if self.pid is None else velocity_to_motors(self.pid, obs, action, targets)
+        return motors if self.allocation is None else self.allocation.allocate(motors, obs)

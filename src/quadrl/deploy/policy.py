@@ -300,6 +300,9 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
 
     dt_s = control_period(control_hz)
     learned, path = load_learned(controller, policy, integral, symmetry)
+    if learned.allocation_settings is not None:  # an export without it would fly another controller
+        raise ValueError(f"policy file {path} asks for a motor allocation (motor_allocation, quadrl.policy.allocation), "
+                         "which the ONNX and C exports do not carry yet; export a file without it")
     metadata = {k: v for k, v in learned.metadata.items() if k != "actor"}
     gains = learned.pid.gains if learned.pid is not None else None
     provenance = {

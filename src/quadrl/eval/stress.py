@@ -287,11 +287,12 @@ def jobs_for(config: StressConfig) -> list[Job]:
 
 
 def load_controller(name: str, policy: str | None = None, gains: str | None = None, integral: bool = True,
-                    symmetry: bool = True):
+                    symmetry: bool = True, allocation: bool = True):
     """``controllers.load(name)`` with a policy file (learned controllers) and gains (the PIDs;
     for the cascade, its velocity PID's, replacing the gains its policy was trained with);
     ``integral=False``: a learned controller without its position integral (the paper's);
-    ``symmetry=False``: without the mirror average its policy file asks for (:mod:`quadrl.policy.symmetry`).
+    ``symmetry=False``: without the mirror average its policy file asks for (:mod:`quadrl.policy.symmetry`);
+    ``allocation=False``: without the motor allocation its policy file asks for (:mod:`quadrl.policy.allocation`).
     ``ValueError`` (one line) for a file the loaders refuse or an option the controller lacks."""
     from quadrl import controllers
 
@@ -299,7 +300,10 @@ def load_controller(name: str, policy: str | None = None, gains: str | None = No
         raise ValueError(f"--no-integral is for the learned controllers ({', '.join(POLICY_CONTROLLERS)}), not {name!r}")
     if not symmetry and name not in POLICY_CONTROLLERS:
         raise ValueError(f"--no-symmetry is for the learned controllers ({', '.join(POLICY_CONTROLLERS)}), not {name!r}")
-    learned = {**({} if integral else {"integral": False}), **({} if symmetry else {"symmetry": False})}
+    if not allocation and name not in POLICY_CONTROLLERS:
+        raise ValueError(f"--no-allocation is for the learned controllers ({', '.join(POLICY_CONTROLLERS)}), not {name!r}")
+    learned = {**({} if integral else {"integral": False}), **({} if symmetry else {"symmetry": False}),
+               **({} if allocation else {"allocation": False})}
     if policy is not None and name not in POLICY_CONTROLLERS:
         raise ValueError(f"--policy is for the learned controllers ({', '.join(POLICY_CONTROLLERS)}), not {name!r}"
                          + ("; a PID takes --gains" if name in GAINS_CONTROLLERS else ""))

@@ -197,6 +197,10 @@ def _check(path: Path, state: dict, meta: Any) -> None:
         from quadrl.policy.integral import IntegralSettings
 
         IntegralSettings.from_metadata(meta, where=f"policy file {path}")
+    if "motor_allocation" in meta:  # the commands re-scaled by the motors' estimated efficiencies (quadrl.policy.allocation)
+        from quadrl.policy.allocation import AllocationSettings
+
+        AllocationSettings.from_metadata(meta, where=f"policy file {path}")
     if "symmetry" in meta:  # the network averaged with its mirror image (quadrl.policy.symmetry)
         from quadrl.policy.symmetry import symmetry_from_metadata
 

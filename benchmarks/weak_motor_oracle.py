@@ -1,0 +1,102 @@
+"""Would knowing the weak motor fly it? A controller flown on the stress suite's weak-motor tests as
+it is, and with an *oracle allocation*: the commands it gives are re-scaled so that every motor
+produces the thrust the controller asked of it (``rpm' = rpm / sqrt(f)``, ``f`` the motor's true
+efficiency, within the cap), so it flies a healthy vehicle until the weak motor saturates
+(docs/adaptive.md, round 19). The oracle reads the simulator's truth, so it is a bound on what an
+estimate of the efficiencies could buy, not a controller.
+
+Flies ``quadrl stress``'s motor-fault tests (the payload course with the paper's noise and motor
+delay, one motor drawn per test, 200 tests at ``--seed``) and prints, per efficiency, the success
+over the feasible tests (a hover with four motors at the weak one's thrust, as the suite counts).
+
+    .venv/bin/python benchmarks/weak_motor_oracle.py [--controllers adaptive fully-learned]
+        [--policy FILE] [--efficiencies 0.6 0.5 0.4 0.3] [--seed 0] [--tests 200]
+
+Three rows per controller: its network's commands as they are, re-scaled by the truth (the
+oracle), and as its policy file flies (with the file's ``motor_allocation``, where it has one:
+the same as the first row otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from quadrl import controllers
+from quadrl.envs.effects import PAPER_DISTURBANCES
+from quadrl.eval.protocol import EvaluationConfig, fly_batch
+
+
+class OracleAllocation:
+    """``controller`` with its commands re-scaled by the true motor efficiencies of ``core``'s vehicles."""
+
+    def __init__(self, controller):
+        self.inner = controller
+        self.core = None
+        """The core being flown (set by the flight's first ``on_step``, before the first action)."""
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self, n: int, dt: float) -> None:
+        self.inner.reset(n, dt)
+
+    def act(self, obs, targets):
+        action = np.asarray(self.inner.act(obs, targets), dtype=np.float64)
+        fault = self.core.effects["motor_fault"]  # from the start: its motor and efficiency are the episode's
+        efficiency = np.ones_like(action)
+        efficiency[np.arange(len(action)), fault.motor] = fault.values["efficiency"]
+        # the normalized command maps to 5323 (1 + a) RPM and thrust goes with RPM^2
+        return np.clip((1.0 + action) / np.sqrt(efficiency) - 1.0, -1.0, 1.0)
+
+
+def success_over_feasible(name: str, policy: str | None, efficiency: float, seed: int, tests: int, mode: str) -> tuple[int, int]:
+    """Successes and feasible tests of ``quadrl stress``'s motor-fault tests at ``efficiency``,
+    flown by the network's commands as they are (``mode`` "network"), re-scaled by the truth
+    ("oracle") or as the policy file asks ("file": its ``motor_allocation``, where it has one)."""
+    controller = controllers.load(name, **({} if policy is None else {"policy": policy}),
+                                  **({} if mode == "file" else {"allocation": False}))
+    flown = OracleAllocation(controller) if mode == "oracle" else controller
+    config = EvaluationConfig(task="payload", disturbances={**PAPER_DISTURBANCES, "motor_fault": efficiency}, seed=seed)
+    feasible: list[np.ndarray] = []
+
+    def on_step(core, ended):
+        if not feasible:
+            feasible.append(core.feasible().copy())
+            if mode == "oracle":
+                flown.core = core
+
+    rows, _ = fly_batch(flown, config, 0, tests, on_step)
+    ok = feasible[0]
+    success = np.array([bool(r["success"]) for r in rows])
+    return int(success[ok].sum()), int(ok.sum())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--controllers", nargs="+", default=["adaptive", "fully-learned"])
+    parser.add_argument("--policy", default=None, help="a policy file for the (one) controller (default: the shipped one)")
+    parser.add_argument("--efficiencies", nargs="+", type=float, default=[0.6, 0.5, 0.4, 0.3])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tests", type=int, default=200)
+    args = parser.parse_args()
+    for f in args.efficiencies:
+        if not 0.0 < f <= 1.0:
+            parser.error(f"--efficiencies: {f!r} must be in (0, 1]")
+    if args.tests < 1:
+        parser.error(f"--tests {args.tests!r} must be at least 1")
+    if args.policy is not None and len(args.controllers) != 1:
+        parser.error("--policy is for one controller: name it alone with --controllers")
+    print("controller      flown     " + "  ".join(f"{f:>14g}" for f in args.efficiencies))
+    for name in args.controllers:
+        for mode in ("network", "oracle", "file"):
+            cells = []
+            for f in args.efficiencies:
+                s, n = success_over_feasible(name, args.policy, f, args.seed, args.tests, mode)
+                cells.append(f"{s / n:6.1%} of {n:3d}" if n else "     -")
+            print(f"{name:15s} {mode:8s}  " + "  ".join(f"{c:>14s}" for c in cells))
+
+
+if __name__ == "__main__":
+    main()
