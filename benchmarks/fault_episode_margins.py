@@ -5,8 +5,8 @@ Draws the episodes of ``quadrl train --controller adaptive --adaptive-config CON
 difficulty (one reset of N vehicles per family, as training draws them) and reports, for the
 episodes with a weak motor, the share whose loaded vehicle has a *hover margin* below 1, the lift
 of four motors at the weak one's thrust at the episode's cap over the loaded weight
-(:func:`quadrl.sim.vehicle.hover_motors`): such an episode no controller can fly, since a waypoint
-counts only with the attitude and yaw held. By bands of the weak motor's efficiency.
+(:func:`quadrl.sim.vehicle.hover_motors`): in such an episode the vehicle cannot hover, and a
+waypoint counts only with the attitude and yaw held. By bands of the weak motor's efficiency.
 
     .venv/bin/python benchmarks/fault_episode_margins.py CONFIG.json [--vehicles 4000] [--seed 1]
 """

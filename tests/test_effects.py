@@ -301,9 +301,9 @@ def test_overloaded_payload_is_flown_and_reported_infeasible():
 
 def test_a_weak_motor_is_infeasible_where_four_of_it_cannot_hover():
     """A hover balances every torque, so all four motors give the weak one's thrust: the loaded
-    vehicle is feasible only with ``4 f`` motors' lift, not ``3 + f``. Checked against the physics:
-    with the four thrusts balanced at the weak motor's cap the loaded vehicle sinks exactly where
-    the check says infeasible."""
+    vehicle is feasible only with ``4 f`` motors' lift, not ``3 + f`` (the bound itself is checked
+    against the rotor model below): 2% short of the loaded weight it is infeasible, 2% over feasible,
+    though ``3 + f`` clears the weight in both."""
     v = Vehicles(np.array([10.0]), np.array([0.1]), np.array([0.2]), np.array([1.0]))
     loaded_weight = v.m[0] * PayloadCourseTask.PAYLOAD_MASS_FACTOR * GRAVITY
     per_motor = v.thrust_coeff[0] * MAX_RPM**2

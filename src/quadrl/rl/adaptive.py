@@ -195,7 +195,7 @@ class AdaptiveConfig:
     ``min_thrust_to_weight`` check: the roll and pitch balance match the weak motor's opposite to it
     and the yaw balance the other pair to those two, ``4 f`` motors of lift. This is the lift the
     course asks for (a waypoint counts only with the yaw held, SPEC 5), so a fault episode
-    :attr:`balanced_lift` admits can still be one no controller flies: with the shipped recipe 32%
+    :attr:`balanced_lift` admits can still be one the vehicle cannot hover in: with the shipped recipe 32%
     of them are (docs/adaptive.md, round 19). Where even the empty vehicle at the full cap falls
     short, the weak motor is strengthened to the weakest that hovers with the margin. False
     [chosen: as every run before round 19 was trained]; exclusive with ``balanced_lift``."""
