@@ -182,7 +182,7 @@ def sections(robust: dict) -> list[document.Section]:
             f"The payload course with the paper's disturbances plus one SPEC 10 effect at a time, {n} paired tests per "
             f"controller, axis and level (the same vehicles, starts and noise for every controller and level; the first "
             f"level of each axis is the paper's condition): {axes}. Success rates exclude infeasible tests (a loaded "
-            f"vehicle that cannot hover at the motor cap); shaded: Wilson 95% intervals (at {n} tests, up to ±14 points). "
+            f"vehicle that cannot hover at the motor cap, a weak motor limiting all four); shaded: Wilson 95% intervals (at {n} tests, up to ±14 points). "
             f"`quadrl stress` runs the same suite with 200 tests per level.",
             robust["tables"]["stress"], [("stress.png", "Success rate against severity, one panel per axis.")]),
         *([document.Section(
