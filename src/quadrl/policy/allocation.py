@@ -42,6 +42,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from quadrl.envs.observation import BODY_RATES
+from quadrl.policy.flight_settings import settings_from_metadata
 
 ALLOCATION_GAIN = 0.25
 """K (1/s) [chosen: round 19, with the shipped adaptive network, the gate and the average off: one
@@ -96,18 +97,7 @@ class AllocationSettings:
         """The settings a policy file's metadata records (``motor_allocation``; a field it leaves
         out takes the module's), else None (no allocation); one line naming the file and the field
         for anything else."""
-        saved = metadata.get("motor_allocation")
-        if saved is None:
-            return None
-        if not isinstance(saved, dict):
-            raise ValueError(f"{where}: motor_allocation must be an object of {sorted(SETTING_RANGES)}, not {saved!r}")
-        unknown = sorted(set(saved) - set(SETTING_RANGES))
-        if unknown:
-            raise ValueError(f"{where}: motor_allocation has unknown field(s) {unknown}; known: {sorted(SETTING_RANGES)}")
-        try:
-            return cls(**saved)
-        except ValueError as err:
-            raise ValueError(f"{where}: {err}") from None
+        return settings_from_metadata(cls, metadata, "motor_allocation", SETTING_RANGES, where)
 
 
 class MotorAllocation:

@@ -47,6 +47,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from quadrl.envs.observation import BODY_VEL, E_POS
+from quadrl.policy.flight_settings import settings_from_metadata
 
 POSITION_INTEGRAL_GAIN = 0.5
 """K (1/s) [chosen: at seed 2027, the waypoint experiment's horizontal and vertical errors are
@@ -99,18 +100,8 @@ class IntegralSettings:
     def from_metadata(cls, metadata: dict, where: str = "policy metadata") -> "IntegralSettings":
         """The settings a policy file's metadata records (``position_integral``), else the
         defaults; one line naming the file and the field for anything else."""
-        saved = metadata.get("position_integral")
-        if saved is None:
-            return DEFAULT_INTEGRAL
-        if not isinstance(saved, dict):
-            raise ValueError(f"{where}: position_integral must be an object of {sorted(SETTING_RANGES)}, not {saved!r}")
-        unknown = sorted(set(saved) - set(SETTING_RANGES))
-        if unknown:
-            raise ValueError(f"{where}: position_integral has unknown field(s) {unknown}; known: {sorted(SETTING_RANGES)}")
-        try:
-            return cls(**saved)
-        except ValueError as err:
-            raise ValueError(f"{where}: {err}") from None
+        settings = settings_from_metadata(cls, metadata, "position_integral", SETTING_RANGES, where)
+        return DEFAULT_INTEGRAL if settings is None else settings
 
 
 DEFAULT_INTEGRAL = IntegralSettings()
