@@ -45,7 +45,8 @@ from quadrl.envs.observation import BODY_RATES
 from quadrl.policy.flight_settings import settings_from_metadata
 
 ALLOCATION_GAIN = 0.25
-"""K (1/s) [chosen: round 19, with the shipped adaptive network, the gate and the average off: one
+"""K (1/s) [chosen: round 19, with the shipped adaptive network, the gate and the average off (T =
+the control period, G = 100 rad/s): one
 motor at 0.4 / 0.3 / 0.2 flies 90 / 77 / 48% of the feasible tests at 0.25 (stress seed 0),
 81 / 63 / 35% at 0.1 and 88 / 77% (0.4, 0.3) at 0.5, and the healthy course 100% (99.5% at 1,
 94.5% at 4)]."""
