@@ -22,7 +22,9 @@ which steps the integral in its state; one more C row is the ``-march=native`` b
 controller every runtime also carries its window (PyTorch through ``ActorInputs``, as
 ``LearnedController`` does, onnxruntime its ``window`` state, the C its state struct), and where its
 policy file asks for the mirror average (:mod:`quadrl.policy.symmetry`, the shipped one does) every
-runtime runs the network on the row and its mirror image (PyTorch both rows in one pass).
+runtime runs the network on the row and its mirror image (PyTorch both rows in one pass), and where
+it asks for the motor allocation (:mod:`quadrl.policy.allocation`, the shipped one does) every runtime
+re-scales the commands (one more C row: ``-march=native -DQUADRL_POLICY_NO_ALLOCATION``).
 
 The last line is ``c_us_per_step: X``, the ``-march=native`` build (goal: X <= 10).
 """
@@ -119,8 +121,9 @@ def main() -> None:
     from quadrl.controllers.learned import LearnedController
     from quadrl.deploy import export
     from quadrl.deploy.c_export import CFLAGS
-    from quadrl.deploy.onnx_export import session
+    from quadrl.deploy.onnx_export import ALLOCATION_INPUT, session
     from quadrl.deploy.parity import record_flights
+    from quadrl.policy.allocation import MotorAllocation
     from quadrl.policy.inputs import ActorInputs
     from quadrl.policy.symmetry import averaged_actions
 
@@ -139,6 +142,8 @@ def main() -> None:
         actor = reference.actor
         inputs = ActorInputs(1, 1.0 / 40.0, history=reference.history, integral=integral,
                              settings=reference.integral_settings)
+        allocation = (None if reference.allocation_settings is None
+                      else MotorAllocation(1, 1.0 / 40.0, reference.allocation_settings))
 
         def network(r):
             with torch.no_grad():
@@ -148,12 +153,13 @@ def main() -> None:
             rows = inputs.rows(x.astype(np.float64) if integral else x)
             action = network(rows) if reference.mirror is None else averaged_actions(network, rows, reference.mirror)
             inputs.acted(action)
-            return action
+            return action if allocation is None else allocation.allocate(action, x)
 
         torch_us = _median_us(torch_step, single, args.calls)
         ort = session(onnx_path, threads=1)
-        states = {i.name: np.zeros([1, i.shape[1]], np.float64 if i.type == "tensor(double)" else np.float32)
-                  for i in ort.get_inputs() if i.name != "obs"}  # the integral, the window: zeros at the start
+        states = {i.name: np.full([1, i.shape[1]], 1.0 if i.name == ALLOCATION_INPUT else 0.0,
+                                  np.float64 if i.type == "tensor(double)" else np.float32)
+                  for i in ort.get_inputs() if i.name != "obs"}  # zeros at the start, the allocation's ones
         outputs = ["action", *(f"{k}_out" for k in states)]
 
         def ort_step(x):
@@ -169,6 +175,9 @@ def main() -> None:
         rows.append((f"c, {base} -DQUADRL_POLICY_NO_FMA", _c_median_us(folder, [*CFLAGS, "-DQUADRL_POLICY_NO_FMA"], obs, args.calls)))
         c_native_us = _c_median_us(folder, [*CFLAGS, "-march=native"], obs, args.calls)
         rows.append((f"c, {base} -march=native", c_native_us))
+        if allocation is not None:
+            rows.append((f"c, {base} -march=native -DQUADRL_POLICY_NO_ALLOCATION",
+                         _c_median_us(folder, [*CFLAGS, "-march=native", "-DQUADRL_POLICY_NO_ALLOCATION"], obs, args.calls)))
         if integral:
             rows.append((f"c, {base} -march=native -DQUADRL_POLICY_NO_INTEGRAL (network alone)",
                          _c_median_us(folder, [*CFLAGS, "-march=native", "-DQUADRL_POLICY_NO_INTEGRAL"], obs, args.calls)))

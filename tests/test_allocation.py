@@ -1,7 +1,7 @@
 """The motor allocation (quadrl.policy.allocation): its estimate finds a weak motor from the
 commands a torque-balancing loop gives, leaves healthy motors' commands bit for bit, and a policy
 file asks for it with one field, a bad value of which is one line; the controller's window keeps
-the network's own commands, ``allocation=False`` flies without it, and the exports refuse it."""
+the network's own commands, ``allocation=False`` flies without it, and the exports carry it."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def test_healthy_even_commands_pass_unchanged_and_reset_forgets():
     for _ in range(100):
         out = allocation.allocate(action, still)
     np.testing.assert_array_equal(out, action)
-    assert np.all(allocation.log_efficiency == 0.0)
+    assert np.all(allocation.estimate == 1.0)
     for _ in range(100):
         allocation.allocate(np.array([[0.5, 0.0, 0.0, 0.0]] * 3), still)
     assert np.all(allocation.efficiency[:, 0] < 1.0) and np.all(allocation.efficiency[:, 1:] == 1.0)
@@ -89,6 +89,7 @@ def test_settings_are_validated_in_one_line_each():
 def test_a_policy_file_asks_for_it_and_the_controller_flies_it(tmp_path):
     from quadrl.controllers.learned import shipped_policy_path
     from quadrl.deploy import export
+    from quadrl.deploy.onnx_export import onnx_metadata
     from quadrl.pipeline.ship import save_with
     from quadrl.policy.file import save_policy
 
@@ -97,7 +98,7 @@ def test_a_policy_file_asks_for_it_and_the_controller_flies_it(tmp_path):
     flown = controllers.load("adaptive", policy=path)
     plain = controllers.load("adaptive", policy=path, allocation=False)
     assert flown.allocation_settings == AllocationSettings(gain_per_s=0.5, floor=0.3) and plain.allocation_settings is None
-    assert controllers.load("adaptive").allocation_settings is None  # the shipped file does not ask for it
+    assert controllers.load("adaptive").allocation_settings == AllocationSettings()  # the shipped file flies the module's
     rng = np.random.default_rng(0)
     obs = rng.normal(0.0, 0.1, (2, 12))
     targets = Targets(np.zeros((2, 3)), np.zeros(2), np.ones(2, bool))
@@ -108,30 +109,30 @@ def test_a_policy_file_asks_for_it_and_the_controller_flies_it(tmp_path):
     # the same network and window: the window holds the network's commands, not the re-scaled ones
     np.testing.assert_array_equal(flown.inputs.rows(obs), plain.inputs.rows(obs))
     # what was sent is the network's command re-scaled by the estimate after this step's update
-    g = flown.allocation.log_efficiency
-    np.testing.assert_allclose(sent, np.clip((1.0 + raw) * np.exp(-0.5 * g) - 1.0, -1.0, 1.0), rtol=1e-6, atol=1e-6)
-    assert not np.array_equal(sent, raw) and np.all(g <= 0.0) and np.all(g.max(axis=1) == 0.0)
+    e = flown.allocation.estimate
+    np.testing.assert_allclose(sent, np.clip((1.0 + raw) / np.sqrt(e) - 1.0, -1.0, 1.0), rtol=1e-6, atol=1e-6)
+    assert not np.array_equal(sent, raw) and np.all(e <= 1.0) and np.all(e.max(axis=1) == 1.0)
     # a bad field is one line naming the file, and the file is never written
     actor, meta = flown.actor, {k: v for k, v in flown.metadata.items() if k not in ("format", "version", "obs_dim", "act_dim")}
     bad = tmp_path / "bad.safetensors"
     with pytest.raises(ValueError, match=r"motor_allocation.floor = 2.0 must be a number in \(0, 1\)"):
         save_policy(bad, actor, {**meta, "motor_allocation": {"floor": 2.0}})
     assert not bad.exists()
-    for fmt in ("onnx", "c"):
-        with pytest.raises(ValueError, match="asks for a motor allocation .* do not carry yet"):
-            export("adaptive", fmt, tmp_path / f"out.{fmt}", policy=path)
+    # the exports carry it (tests/test_export_allocation.py)
+    assert "quadrl.motor_allocation" in onnx_metadata(export("adaptive", "onnx", tmp_path / "out.onnx", policy=path)[0])
 
 
 def test_the_oracle_benchmark_flies_the_truth_and_the_file(benchmark_script):
     """``benchmarks/weak_motor_oracle.py``: with one motor at 0.4 the shipped adaptive network's
-    commands re-scaled by the true efficiencies fly more of the feasible tests than as they are,
-    and the three modes fly the same feasible tests."""
+    commands re-scaled by the true efficiencies, and the shipped file with its motor allocation,
+    fly more of the feasible tests than the network's commands as they are, and the three modes fly
+    the same feasible tests."""
     fly = benchmark_script("weak_motor_oracle").success_over_feasible
     network = fly("adaptive", None, 0.4, 0, 24, "network")
     oracle = fly("adaptive", None, 0.4, 0, 24, "oracle")
     as_shipped = fly("adaptive", None, 0.4, 0, 24, "file")
     assert network[1] == oracle[1] == as_shipped[1] > 6
-    assert oracle[0] >= network[0] + 3 and as_shipped == network  # the shipped file asks for no allocation
+    assert oracle[0] >= network[0] + 3 and as_shipped[0] >= network[0] + 3  # the shipped file flies the allocation
 
 
 def test_no_allocation_is_for_the_learned_controllers_only(tmp_path):
@@ -145,3 +146,14 @@ def test_no_allocation_is_for_the_learned_controllers_only(tmp_path):
     save_with(shipped_policy_path("adaptive"), "adaptive", {"motor_allocation": {}}, path)
     assert load_controller("adaptive", str(path)).allocation_settings == AllocationSettings()  # an empty object: the module's
     assert load_controller("adaptive", str(path), allocation=False).allocation_settings is None
+
+
+def test_a_coarse_step_and_a_fast_gain_keep_the_estimates_defined():
+    """At 1 Hz with K = 10 1/s a step could push an estimate below zero; the factor is held at
+    zero or more, so the estimates stay in [F, 1] and the commands finite."""
+    allocation = MotorAllocation(1, 1.0, AllocationSettings(gain_per_s=10.0, average_s=0.5))
+    still = np.zeros((1, 12))
+    for _ in range(20):
+        out = allocation.allocate(np.array([[1.0, -1.0, -1.0, -1.0]]), still)
+    assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= 1.0)
+    assert allocation.efficiency.min() == pytest.approx(ALLOCATION_FLOOR) and allocation.efficiency.max() == 1.0

@@ -26,7 +26,8 @@ from quadrl.deploy import export
 from quadrl.deploy.c_export import CFLAGS, CController, CPolicy, compile_shared, to_c
 from quadrl.deploy.onnx_export import (RATE_KEY, WINDOW_INPUT, WINDOW_KEY, WINDOW_OUTPUT, OnnxController,
                                        onnx_metadata, to_onnx)
-from quadrl.deploy.parity import record_flights, shadow_window, synthetic_observations, window_state
+from quadrl.deploy.parity import (c_window_step, onnx_window_step, record_flights, shadow_window,
+                                  synthetic_observations, window_state)
 from quadrl.deploy.policy import ExportedPolicy, layers_of, read_policy
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 from quadrl.policy.actor import Actor
@@ -61,29 +62,13 @@ def flights(reference):
     return record_flights(reference, tests=8)
 
 
-def _c_step(policy: CPolicy):
-    def step(obs):
-        return policy.act(obs), policy.window()
-    return step
-
-
-def _onnx_step(controller: OnnxController):
-    def step(obs):
-        outputs = controller.step(obs, controller.integral, controller.window)
-        action, *state = outputs
-        if controller.carries_integral:
-            controller.integral = state.pop(0)
-        controller.window = state.pop(0)
-        return action, controller.window
-    return step
-
-
 def test_interface_layout_and_provenance(files, reference, history):
     size = 16 * history + 1
     model = onnx.load(str(files["onnx"]))
     shapes = {v.name: [d.dim_param or d.dim_value for d in v.type.tensor_type.shape.dim] for v in model.graph.input}
-    assert shapes == {"obs": ["N", 12], "state": ["N", 3], WINDOW_INPUT: ["N", size]}
-    assert [v.name for v in model.graph.output] == ["action", "state_out", WINDOW_OUTPUT]
+    # the shipped file flies the motor allocation too (tests/test_export_allocation.py checks it)
+    assert shapes == {"obs": ["N", 12], "state": ["N", 3], WINDOW_INPUT: ["N", size], "allocation": ["N", 8]}
+    assert [v.name for v in model.graph.output] == ["action", "state_out", WINDOW_OUTPUT, "allocation_out"]
     meta = onnx_metadata(files["onnx"])
     window = json.loads(meta[WINDOW_KEY])
     assert window["history"] == history and window["input_size"] == input_width(history) == 12 + 16 * history + 1
@@ -150,10 +135,10 @@ def test_one_step_at_a_time_as_the_python_inputs(files, reference, flights, hist
     observations and flags are the same bits, the actions and the window's actions within TOLERANCE."""
     policy = CPolicy(files["lib"])
     policy.reset(flights.obs.shape[1])
-    c = shadow_window(reference, flights.obs, DT, _c_step(policy))
+    c = shadow_window(reference, flights.obs, DT, c_window_step(policy))
     controller = OnnxController(files["onnx"])
     controller.reset(flights.obs.shape[1], DT)
-    o = shadow_window(reference, flights.obs, DT, _onnx_step(controller))
+    o = shadow_window(reference, flights.obs, DT, onnx_window_step(controller))
     for result in (c, o):
         assert result["same_observations"] and result["action"] <= TOLERANCE and result["window_action"] <= TOLERANCE
     # The flights hold steps where the speed condition decides (inside R, faster than S) and steps
@@ -200,7 +185,7 @@ def test_another_control_rate(files, reference, history, tmp_path):
     obs = record_flights(reference, tests=4).obs[:150]
     for policy in (built, exported):
         policy.reset(obs.shape[1])
-        result = shadow_window(reference, obs, 0.01, _c_step(policy))
+        result = shadow_window(reference, obs, 0.01, c_window_step(policy))
         assert result["same_observations"] and result["action"] <= TOLERANCE
     with pytest.raises(ValueError, match="40 Hz"):
         OnnxController(files["onnx"]).reset(2, 0.01)

@@ -362,8 +362,8 @@ def test_reselect_keeps_the_shipped_policy_and_records_the_new_runs(finished_run
 
 
 def test_reflown_changes_how_a_shipped_policy_flies_not_what_it_is(finished_run, tmp_path, monkeypatch):
-    """``ship NAME --reflown``: the given integral fields replace the file's own (the rest kept),
-    the symmetry is recorded, the tensors, training provenance and curves stay; without a shipped
+    """``ship NAME --reflown``: the given integral and allocation fields replace the file's own (the
+    rest kept), the symmetry is recorded, the tensors, training provenance and curves stay; without a shipped
     policy or anything to change, one line."""
     from quadrl.pipeline import ship as export
     from quadrl.policy.integral import IntegralSettings
@@ -387,8 +387,17 @@ def test_reflown_changes_how_a_shipped_policy_flies_not_what_it_is(finished_run,
     assert {k: v for k, v in after.items() if k not in ("position_integral", "command")} == \
         {k: v for k, v in before.items() if k not in ("position_integral", "command")}
     assert target.with_suffix(".metrics.csv").read_bytes() == curve
+    # the motor allocation: the module's settings, then one field over them, the rest kept
+    from quadrl.policy.allocation import AllocationSettings
+
+    export.reflown("fully-learned", "ship --reflown --motor-allocation", allocation={})
+    assert load_actor(target, "fully-learned")[1]["motor_allocation"] == AllocationSettings().to_dict()
+    export.reflown("fully-learned", "ship --reflown --allocation-floor 0.3", allocation={"floor": 0.3})
+    flown = LearnedController("fully-learned", target)
+    assert flown.allocation_settings == AllocationSettings(floor=0.3) and flown.integral_settings.speed_m_s == 0.2
+    assert json.loads(target.with_suffix(".json").read_text())["motor_allocation"] == AllocationSettings(floor=0.3).to_dict()
     for bad, message in (({"speed_m_s": 0.0}, "position_integral.speed_m_s = 0.0 must be a number in (0, 10]"),
-                         ({}, "needs --integral-* or --symmetry")):
+                         ({}, "needs --integral-*, --symmetry or --motor-allocation")):
         kept = target.read_bytes()
         with pytest.raises(ValueError) as err:
             export.reflown("fully-learned", "x", bad)
@@ -616,9 +625,11 @@ def test_ship_command_line_errors_are_one_line(tmp_path, monkeypatch, capsys):
     before = shipped.read_bytes()
     for argv, says in ((["adaptive", "--reflown", "--reselect", "--command", "x"], "one at a time"),
                        (["RUN", "adaptive", "--reflown", "--command", "x"], "or --reflown (and no RUN_DIR)"),
-                       (["adaptive", "--reflown", "--command", "x"], "--reflown needs --integral-* or --symmetry"),
+                       (["adaptive", "--reflown", "--command", "x"], "--reflown needs --integral-*, --symmetry or --motor-allocation"),
                        (["adaptive", "--reflown", "--integral-speed", "-1", "--command", "x"],
-                        "position_integral.speed_m_s = -1.0 must be a number in (0, 10]")):
+                        "position_integral.speed_m_s = -1.0 must be a number in (0, 10]"),
+                       (["adaptive", "--reflown", "--allocation-floor", "1", "--command", "x"],
+                        "motor_allocation.floor = 1.0 must be a number in (0, 1)")):
         monkeypatch.setattr(sys, "argv", ["ship", *argv])
         with pytest.raises(SystemExit) as code:
             export.main()

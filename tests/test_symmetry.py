@@ -15,7 +15,7 @@ from quadrl.controllers.learned import LearnedController, shipped_policy_path
 from quadrl.deploy import export
 from quadrl.deploy.c_export import CFLAGS, CPolicy, compile_shared
 from quadrl.deploy.onnx_export import SYMMETRY_KEY, OnnxController, onnx_metadata
-from quadrl.deploy.parity import record_flights, shadow_window
+from quadrl.deploy.parity import c_window_step, onnx_window_step, record_flights, shadow_window
 from quadrl.envs.observation import Measurement
 from quadrl.pipeline.ship import save_with
 from quadrl.policy.file import load_policy
@@ -182,16 +182,10 @@ def test_exports_fly_the_symmetric_controller(which, tmp_path, request):
     flights = record_flights(reference, tests=4)
     policy = CPolicy(compile_shared(source, tmp_path / "libsym.so", (*CFLAGS, "-march=native")))
     policy.reset(flights.obs.shape[1])
-    c = shadow_window(reference, flights.obs, DT, lambda obs: (policy.act(obs), policy.window()))
+    c = shadow_window(reference, flights.obs, DT, c_window_step(policy))
     onnx = OnnxController(onnx_path)
     onnx.reset(flights.obs.shape[1], DT)
-
-    def onnx_step(obs):
-        action, integral, window = onnx.step(obs, onnx.integral, onnx.window)
-        onnx.integral, onnx.window = integral, window
-        return action, window
-
-    o = shadow_window(reference, flights.obs, DT, onnx_step)
+    o = shadow_window(reference, flights.obs, DT, onnx_window_step(onnx))
     for result in (c, o):
         assert result["same_observations"] and result["action"] <= 1e-5 and result["window_action"] <= 1e-5
 

@@ -85,7 +85,7 @@ def test_kill_9_then_resume(tmp_path):
 
 
 def test_it_learns(tmp_path):
-    """Within a few minutes on the waypoint task, the trained deterministic policy's discounted
+    """After 280 episodes of the waypoint task, the trained deterministic policy's discounted
     return (gamma 0.99, what SAC maximizes) on 32 test flights of the waypoint experiment is at
     least 10% better than the uniform random policy's, and at least half of its flights
     survive the 12.5 s where the random policy's all crash. Measured when written: -64 against
@@ -93,7 +93,9 @@ def test_it_learns(tmp_path):
     -83 and 94% at seed 0, -65 and 97% at seed 1 (the separate critics: -64 and -69 at seeds 0
     and 1, 97% at seed 1), so the bound is 10%, not the 20% it was.
     (The undiscounted return is no yardstick here: a crash costs 80 once, while 12.5 s of flight
-    near the target costs about as much.)"""
+    near the target costs about as much.) It takes about 2.5 min alone on the 2-core machine; how
+    fast training is belongs to benchmarks/train_throughput.py and time_to_quality.py, not to a
+    test, whose wall time moves with whatever else the machine runs."""
     config = TrainConfig("fully-learned", LEARN, seed=0, test_every=1000, checkpoint_every=1000)
     rng = np.random.default_rng(0)
 
@@ -102,10 +104,8 @@ def test_it_learns(tmp_path):
             return rng.uniform(-1, 1, (obs.shape[0], 4)).astype(np.float32)
 
     random = score_policy(RandomAgent(), "fully-learned", seed=99, n=32)
-    start = time.perf_counter()
     state = train(config, tmp_path, progress=False)
     trained = score_policy(state.agent, "fully-learned", seed=99, n=32)
-    assert time.perf_counter() - start < 600  # about 2.5 min alone, 5 min beside two trainings
     assert trained["test_discounted_return"] > 0.9 * random["test_discounted_return"], (trained, random)  # both negative
     assert random["test_success"] == 0.0 and trained["test_success"] >= 0.5
 

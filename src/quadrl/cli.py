@@ -381,7 +381,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     from quadrl.deploy import export
 
     written = export(args.controller, args.format, args.out, policy=args.policy, integral=not args.no_integral,
-                     control_hz=args.control_hz, symmetry=not args.no_symmetry)
+                     control_hz=args.control_hz, symmetry=not args.no_symmetry, allocation=not args.no_allocation)
     print(f"exported {args.controller} ({args.policy or 'shipped policy'}) as {args.format}: wrote "
           + " and ".join(str(p) for p in written))
     return 0
@@ -580,8 +580,9 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Export a learned controller for deployment, as quadrl flies it (with its position "
                                     "integral unless --no-integral): ONNX (obs float32 [N, 12] and the integral state float64 "
                                     "[N, 3] -> action float32 [N, 4] and the next state; the adaptive controller's window is a further "
-                                    "state, window [N, 16K+1]; provenance in its metadata) or a C99 "
-                                    ".h/.c pair (no allocation, only math.h; the integral and window in its state struct; the cascade with "
+                                    "state, window [N, 16K+1], and its motor allocation another, allocation [N, 8]; provenance in its "
+                                    "metadata) or a C99 .h/.c pair (no allocation of memory, only math.h; the integral, window and motor "
+                                    "allocation in its state struct; the cascade with "
                                     "its velocity PID) or a safetensors policy file (quadrl's own format, the network alone; "
                                     "converts a legacy .pt). Same input, same bytes.")
     ex.add_argument("--controller", required=True, choices=deploy.EXPORTABLE,
@@ -595,6 +596,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--no-symmetry", action="store_true",
                     help="onnx and c: the network as trained, without the mirror average its policy file asks for "
                          "(quadrl.policy.symmetry; default: as the file says)")
+    ex.add_argument("--no-allocation", action="store_true",
+                    help="onnx and c: the network's motor commands as they are, without the motor allocation its "
+                         "policy file asks for (quadrl.policy.allocation; default: as the file says)")
     ex.add_argument("--out", required=True, help="onnx: the .onnx file; c: NAME.c (NAME.h is written beside it); "
                                                  "safetensors: NAME.safetensors")
     _arg(ex, "--control-hz", type=float, default=None, check=checks.control_hz,

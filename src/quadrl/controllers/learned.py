@@ -126,7 +126,7 @@ class LearnedController:
         """The maps the network is averaged over besides the identity (:func:`~quadrl.policy.symmetry.mirror_tables`), or None."""
         asked_allocation = AllocationSettings.from_metadata(self.metadata, where=f"policy file {path}")
         self.allocation_settings = asked_allocation if allocation else None
-        """The motor allocation's K and F where the policy file asks for one and ``allocation`` is True, else None."""
+        """The motor allocation's K, T, G and F where the policy file asks for one and ``allocation`` is True, else None."""
         self.allocation: MotorAllocation | None = None
         """The motors' efficiency estimates of the flights since :meth:`reset` (None without an allocation)."""
         self.inputs: ActorInputs | None = None

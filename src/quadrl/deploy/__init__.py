@@ -7,7 +7,8 @@ the command line.
 Every export takes SPEC 3's 12 values and flies what ``quadrl.controllers.load(controller)``
 flies: by default the network with the position integral outside it
 (:mod:`quadrl.policy.integral`), and for the adaptive controller its window of recent
-observations and actions (:mod:`quadrl.policy.history`), which the ONNX and C exports keep as their state
+observations and actions (:mod:`quadrl.policy.history`) and, where its policy file asks for one, its
+motor allocation (:mod:`quadrl.policy.allocation`), which the ONNX and C exports keep as their state
 (:mod:`quadrl.deploy.onnx_export`, :mod:`quadrl.deploy.c_export`); ``integral=False`` exports the
 network alone (``load(controller, integral=False)``, the paper's controller). A C export of the
 default can also be built without it (``-DQUADRL_POLICY_NO_INTEGRAL``).
@@ -55,7 +56,8 @@ def check_writable(path: str | Path) -> None:
 
 
 def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None = None,
-           integral: bool = True, control_hz: float | None = None, symmetry: bool = True) -> list[Path]:
+           integral: bool = True, control_hz: float | None = None, symmetry: bool = True,
+           allocation: bool = True) -> list[Path]:
     """Export ``controller``'s policy (``policy``: a policy file; default the shipped one) as
     ``fmt`` to ``out``; returns the files written. ``integral`` (ONNX and C): with the position
     integral (default) or the network alone; a safetensors policy file holds only the network
@@ -63,14 +65,21 @@ def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None
     pretend to store it. ``control_hz`` (ONNX and C): the rate the export's state is stepped at
     (the integral, the cascade's PID, the adaptive window's period entry), 40 Hz by default; the
     adaptive controller was trained at 40 and 100 Hz. ``symmetry`` (ONNX and C): the mirror average
-    the policy file asks for (:mod:`quadrl.policy.symmetry`; default) or the network as trained. The
-    output paths are checked before the policy is read, so a bad ``out`` fails at once."""
+    the policy file asks for (:mod:`quadrl.policy.symmetry`; default) or the network as trained.
+    ``allocation`` (ONNX and C): the motor allocation the policy file asks for
+    (:mod:`quadrl.policy.allocation`; default) or the network's commands as they are. The output
+    paths are checked before the policy is read, so a bad ``out`` fails at once."""
     if controller not in EXPORTABLE:
         raise ValueError(f"controller {controller!r} cannot be exported; choose one of {list(EXPORTABLE)}")
     if not isinstance(integral, bool):
         raise ValueError(f"integral = {integral!r} must be True or False")
     if not isinstance(symmetry, bool):
         raise ValueError(f"symmetry = {symmetry!r} must be True or False")
+    if not isinstance(allocation, bool):
+        raise ValueError(f"allocation = {allocation!r} must be True or False")
+    if fmt == "safetensors" and not allocation:
+        raise ValueError("a safetensors policy file keeps the motor allocation its metadata asks for; fly the commands "
+                         "as they are with quadrl.controllers.load(NAME, policy=PATH, allocation=False)")
     if fmt == "safetensors" and not symmetry:
         raise ValueError("a safetensors policy file keeps the symmetry its metadata asks for; fly the network as "
                          "trained with quadrl.controllers.load(NAME, policy=PATH, symmetry=False)")
@@ -96,7 +105,7 @@ def export(controller: str, fmt: str, out: str | Path, policy: str | Path | None
     from quadrl.deploy.policy import read_policy
     from quadrl.io import atomic_write_bytes, atomic_write_text
 
-    exported = read_policy(controller, policy, integral, control_hz, symmetry)
+    exported = read_policy(controller, policy, integral, control_hz, symmetry, allocation)
     if fmt == "onnx":
         from quadrl.deploy.onnx_export import to_onnx
 

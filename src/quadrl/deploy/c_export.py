@@ -62,7 +62,14 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   ``symmetric_network``: ``quadrl_policy_network`` on the input row and on each of its mirror
   images (``MIRROR_SIGN[k] * in[MIRROR_SOURCE[k]]``), the action their average (the half turn:
   ``0.5f * (a[k] + b[MIRROR_ACTION[k]])``); ``quadrl_policy_network`` stays the network alone.
-- Every export with a control period (cascade, integral, window) defines ``quadrl_policy_dt_s()``.
+- A policy whose file asks for a motor allocation (:mod:`quadrl.policy.allocation`) keeps its
+  state in ``double motor_efficiency[4]`` and ``double mean_command[4]`` (1 after
+  ``quadrl_policy_reset``): after the network (and the window's push, which keeps the network's
+  action), ``motor_allocation`` steps them in double, numpy's operations in their order, and
+  overwrites the action with the re-scaled commands. ``quadrl_policy_motor_allocation(s, out[8])``
+  reads the state (the ONNX ``allocation`` layout); ``-DQUADRL_POLICY_NO_ALLOCATION`` sends the
+  network's commands as they are.
+- Every export with a control period (cascade, integral, window, allocation) defines ``quadrl_policy_dt_s()``.
 
 Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) and of the position
 integral (gain, radius, limit) are printed from the Python modules that define them, so the two
@@ -88,6 +95,7 @@ from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT
 from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
 from quadrl.deploy.policy import (ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, symmetry_rule, window_rule,
                                   window_size)
+from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, AllocationSettings
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 from quadrl.policy.symmetry import ELEMENTS, mirror_tables
@@ -363,18 +371,25 @@ def _symmetry_code(policy: ExportedPolicy) -> str:
     return "\n".join([*lines, "}", ""])
 
 
+_ALLOCATE = "    motor_allocation(s, obs, action); /* last: the motors get the re-scaled commands */"
+_ALLOCATION_RESET = ["    for (k = 0; k < 4; ++k) s->motor_efficiency[k] = s->mean_command[k] = 1.0;"]
+
+
 def _motor_code(policy: ExportedPolicy) -> str:
     mirror = [_symmetry_code(policy)] if policy.symmetry is not None else []
     act = _action_function(policy)
+    allocated = policy.allocation_settings is not None
+    allocate, allocation_reset = ([_ALLOCATE], _ALLOCATION_RESET) if allocated else ([], [])
     if policy.history is not None:
         return "\n".join([*mirror, _windowed_motor_code(policy)])
     if not policy.integral:
-        return "\n".join([*mirror, *_act_and_reset([f"    {act}(obs, action);"], [])])
+        return "\n".join([*mirror, *_act_and_reset([f"    {act}(obs, action);", *allocate],
+                                                    ["    int k;", *allocation_reset] if allocated else [])])
     return "\n".join([*mirror, *_act_and_reset(
         ["    float in[12];",
          "    position_integral_input(s, obs, in); /* first: the network reads this step's integral */",
-         f"    {act}(in, action);"],
-        ["    int k;", "    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"])])
+         f"    {act}(in, action);", *allocate],
+        ["    int k;", "    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;", *allocation_reset])])
 
 
 def _windowed_motor_code(policy: ExportedPolicy) -> str:
@@ -382,6 +397,7 @@ def _windowed_motor_code(policy: ExportedPolicy) -> str:
     window's input row, the network, and the push, as :class:`~quadrl.policy.inputs.ActorInputs`."""
     k = policy.history
     width = policy.input_size
+    allocated = policy.allocation_settings is not None
     obs_start, act_start = OBS_WIDTH, OBS_WIDTH + k * OBS_WIDTH
     seen = (["    position_integral_input(s, obs, seen); /* first: the network reads this step's integral */"]
             if policy.integral else [f"    for (k = 0; k < {OBS_WIDTH}; ++k) seen[k] = obs[k];"])
@@ -432,9 +448,11 @@ def _windowed_motor_code(policy: ExportedPolicy) -> str:
          *seen,
          "    window_input(s, seen, in);",
          f"    {_action_function(policy)}(in, action);",
-         *(["    window_push(s, seen, action);"] if k else [])],
-        [*(["    int j, k;"] if k else (["    int k;"] if policy.integral else [])),
+         *(["    window_push(s, seen, action);"] if k else []),
+         *([_ALLOCATE] if allocated else [])],
+        [*(["    int j, k;"] if k else (["    int k;"] if policy.integral or allocated else [])),
          *(["    for (k = 0; k < 3; ++k) s->position_integral[k] = 0.0;"] if policy.integral else []),
+         *(_ALLOCATION_RESET if allocated else []),
          *([f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {OBS_WIDTH}; ++k) s->window_obs[j][k] = 0.0f;",
             f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {ACT_WIDTH}; ++k) s->window_act[j][k] = 0.0f;"] if k else [])])
     lines += [
@@ -471,6 +489,12 @@ def _window_doc(policy: ExportedPolicy) -> str:
         "period is (float)(QUADRL_POLICY_DT_S / QUADRL_POLICY_PERIOD_SCALE_S): build with",
         "-DQUADRL_POLICY_DT_S=<your period> to fly at another rate (trained at 40 and 100 Hz).",
     ])
+
+
+def _enabled_code(what: str, macro: str) -> list[str]:
+    """``quadrl_policy_WHAT_enabled``: 1, or 0 where the file is built with ``-DMACRO``."""
+    return [f"int quadrl_policy_{what}_enabled(void)", "{", f"#ifndef {macro}", "    return 1;", "#else", "    return 0;",
+            "#endif", "}", ""]
 
 
 def _integral_code(speed_condition: bool = False) -> str:
@@ -517,15 +541,87 @@ def _integral_code(speed_condition: bool = False) -> str:
         "    for (k = 0; k < 3; ++k) out[k] = s->position_integral[k];",
         "}",
         "",
-        "int quadrl_policy_integral_enabled(void)",
+        *_enabled_code("integral", "QUADRL_POLICY_NO_INTEGRAL"),
+    ])
+
+
+def _allocation_code() -> str:
+    """The motor allocation [quadrl.policy.allocation.MotorAllocation], in double as numpy
+    computes it, on the network's action (after the window took it): the state's ``e`` and ``m``
+    stepped, the action overwritten with the re-scaled commands."""
+    return "\n".join([
+        "/* Motor allocation (quadrl.policy.allocation.MotorAllocation), in double as in Python, one",
+        " * rounding per operation in its order: m <- m + min(1, dt / T) ((1 + a)^2 - m), h = m + eps,",
+        " * where (p^2 + q^2) + r^2 <= G^2: e <- e max(1 - K dt (h / mean(h) - 1), 0); e <- max(e / max(e), F);",
+        " * the motors get (float)clip((1 + a) / sqrt(e) - 1, -1, 1). From e = m = 1 at the reset. */",
+        "static void motor_allocation(quadrl_policy_state *s, const float obs[12], float action[4])",
         "{",
-        "#ifndef QUADRL_POLICY_NO_INTEGRAL",
-        "    return 1;",
-        "#else",
-        "    return 0;",
+        "#ifndef QUADRL_POLICY_NO_ALLOCATION",
+        "    double one_plus[4], held[4], mean, step, top, average = QUADRL_POLICY_DT_S / QUADRL_POLICY_ALLOCATION_AVERAGE_S;",
+        "    const double p = obs[9], q = obs[10], r = obs[11];",
+        "    int k;",
+        "    if (average > 1.0) average = 1.0;",
+        "    for (k = 0; k < 4; ++k) {",
+        "        double a = action[k];",
+        "        a = a < -1.0 ? -1.0 : (a > 1.0 ? 1.0 : a);",
+        "        one_plus[k] = 1.0 + a;",
+        "        s->mean_command[k] = s->mean_command[k] + average * (one_plus[k] * one_plus[k] - s->mean_command[k]);",
+        "        held[k] = s->mean_command[k] + QUADRL_POLICY_ALLOCATION_EPS;",
+        "    }",
+        "    mean = ((held[0] + held[1]) + (held[2] + held[3])) * 0.25;",
+        "    step = (p * p + q * q) + r * r <= QUADRL_POLICY_ALLOCATION_RATE_GATE * QUADRL_POLICY_ALLOCATION_RATE_GATE",
+        "        ? QUADRL_POLICY_ALLOCATION_GAIN * QUADRL_POLICY_DT_S : 0.0;",
+        "    for (k = 0; k < 4; ++k) {",
+        "        double factor = 1.0 - step * (held[k] / mean - 1.0);",
+        "        s->motor_efficiency[k] = s->motor_efficiency[k] * (factor < 0.0 ? 0.0 : factor);",
+        "    }",
+        "    top = s->motor_efficiency[0];",
+        "    for (k = 1; k < 4; ++k) if (s->motor_efficiency[k] > top) top = s->motor_efficiency[k];",
+        "    for (k = 0; k < 4; ++k) {",
+        "        double e = s->motor_efficiency[k] / top, sent;",
+        "        e = e < QUADRL_POLICY_ALLOCATION_FLOOR ? QUADRL_POLICY_ALLOCATION_FLOOR : e;",
+        "        s->motor_efficiency[k] = e;",
+        "        sent = one_plus[k] / sqrt(e) - 1.0;",
+        "        action[k] = (float)(sent < -1.0 ? -1.0 : (sent > 1.0 ? 1.0 : sent));",
+        "    }",
+        "#else /* the network's commands as they are */",
+        "    (void)s;",
+        "    (void)obs;",
+        "    (void)action;",
         "#endif",
         "}",
         "",
+        "void quadrl_policy_motor_allocation(const quadrl_policy_state *s, double out[8])",
+        "{",
+        "    int k;",
+        "    for (k = 0; k < 4; ++k) {",
+        "        out[k] = s->motor_efficiency[k];",
+        "        out[4 + k] = s->mean_command[k];",
+        "    }",
+        "}",
+        "",
+        *_enabled_code("allocation", "QUADRL_POLICY_NO_ALLOCATION"),
+    ])
+
+
+def _allocation_doc(dt_s: float, settings: AllocationSettings) -> str:
+    """The header's account of the motor allocation, from the Python constants."""
+    return "\n".join([
+        "",
+        "Motor allocation (quadrl.policy.allocation.MotorAllocation; the policy file asks for it): the",
+        "state keeps each motor's efficiency estimate e = s->motor_efficiency[0..3] and its averaged",
+        "squared command m = s->mean_command[0..3] (double, 1 after quadrl_policy_reset). At every",
+        "quadrl_policy_act, after the network (the window keeps the network's action a):",
+        "    a <- clip(a, -1, 1);  m <- m + min(1, dt / T) * ((1 + a)^2 - m);  h = m + eps;",
+        "    if (p^2 + q^2) + r^2 <= G^2 (obs[9..11]):  e <- e * max(1 - (K * dt) * (h / mean(h) - 1), 0);",
+        "    e <- max(e / max(e), F);  action = (float)clip((1 + a) / sqrt(e) - 1, -1, 1)",
+        "mean(h) = ((h_1 + h_2) + (h_3 + h_4)) * 0.25. A motor that keeps being asked for more than the",
+        "others is taken as weaker; its command is raised so that it gives the thrust the network asks for.",
+        f"K = {settings.gain_per_s!r} 1/s, T = {settings.average_s!r} s, G = {settings.rate_gate!r} rad/s, "
+        f"F = {settings.floor!r}, eps = {COMMAND_EPS!r}, dt = QUADRL_POLICY_DT_S ({dt_s!r} s by default).",
+        "In double, one rounding per operation as the Python one (compile in ISO C mode, not -ffast-math).",
+        "-DQUADRL_POLICY_NO_ALLOCATION sends the network's commands as they are",
+        "(quadrl.controllers.load(NAME, allocation=False)): e and m then stay 1.",
     ])
 
 
@@ -570,7 +666,10 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         raise ValueError("a cascade policy reads the 12 values alone; it has no history window")
     if cascade and policy.symmetry is not None:
         raise ValueError("a cascade policy's actions are velocity setpoints; the mirror average is for motor actions")
-    stepped = cascade or integral or history is not None  # code that needs the control period
+    allocation = policy.allocation_settings
+    if cascade and allocation is not None:
+        raise ValueError("a cascade policy's actions are velocity setpoints; the motor allocation is for motor actions")
+    stepped = cascade or integral or history is not None or allocation is not None  # code that needs the control period
     rate_hz = 1.0 / policy.dt_s
     rate_note = "40 Hz [SPEC 5]" if policy.dt_s == CONTROL_DT_S else f"{rate_hz:g} Hz (quadrl export --control-hz)"
     provenance = policy.provenance
@@ -588,6 +687,11 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         state_members += [
             f"    float window_obs[{history}][{OBS_WIDTH}]; /* o_(t-1) .. o_(t-{history}), newest first, as the network read them */",
             f"    float window_act[{history}][{ACT_WIDTH}]; /* a_(t-1) .. a_(t-{history}), newest first, clipped to [-1, 1] */",
+        ]
+    if allocation is not None:
+        state_members += [
+            "    double motor_efficiency[4]; /* e: each motor's efficiency estimate (see above) */",
+            "    double mean_command[4]; /* m: each motor's squared command (1 + a)^2, averaged */",
         ]
     action_doc = (
         ["action: 4 normalized motor speeds a_i in [-1, 1] of the plus frame, motor 1 on body +y,",
@@ -622,6 +726,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         *(_comment_lines(_window_doc(policy)) if history is not None else []),
         *(_comment_lines("\n" + textwrap.fill("Symmetric: quadrl_policy_act's action is " + symmetry_rule(history, policy.symmetry) + ".", width=96))
           if policy.symmetry is not None else []),
+        *(_comment_lines(_allocation_doc(policy.dt_s, allocation)) if allocation is not None else []),
         " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
         " *",
         " * Provenance:",
@@ -652,6 +757,13 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            *([f"#define QUADRL_POLICY_POSITION_INTEGRAL_SPEED_M_S {c_double(policy.integral_settings.speed_m_s)} /* S (m/s) */"]
              if policy.integral_settings.speed_m_s is not None else [])]
           if integral else []),
+        *(["/* The motor allocation's constants (quadrl.policy.allocation); see above. */",
+           f"#define QUADRL_POLICY_ALLOCATION_GAIN {c_double(allocation.gain_per_s)} /* K (1/s) */",
+           f"#define QUADRL_POLICY_ALLOCATION_AVERAGE_S {c_double(allocation.average_s)} /* T (s) */",
+           f"#define QUADRL_POLICY_ALLOCATION_RATE_GATE {c_double(allocation.rate_gate)} /* G (rad/s) */",
+           f"#define QUADRL_POLICY_ALLOCATION_FLOOR {c_double(allocation.floor)} /* F */",
+           f"#define QUADRL_POLICY_ALLOCATION_EPS {c_double(COMMAND_EPS)} /* eps */"]
+          if allocation is not None else []),
         "",
         "typedef struct {",
         *state_members,
@@ -679,6 +791,11 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            "void quadrl_policy_position_integral(const quadrl_policy_state *s, double out[3]);",
            "/* 1, or 0 where built with -DQUADRL_POLICY_NO_INTEGRAL (the network alone). */",
            "int quadrl_policy_integral_enabled(void);"] if integral else []),
+        *(["/* The motor allocation after the last quadrl_policy_act, as the ONNX export's allocation state:",
+           " * e_1 .. e_4 (the efficiency estimates), then m_1 .. m_4 (the averaged squared commands). */",
+           "void quadrl_policy_motor_allocation(const quadrl_policy_state *s, double out[8]);",
+           "/* 1, or 0 where built with -DQUADRL_POLICY_NO_ALLOCATION (the network's commands as they are). */",
+           "int quadrl_policy_allocation_enabled(void);"] if allocation is not None else []),
         *([f"/* QUADRL_POLICY_DT_S as compiled: the control period the {'integral' if integral and history is None else 'state'} is stepped with (s). */",
            "double quadrl_policy_dt_s(void);"] if stepped else []),
         "/* sizeof(quadrl_policy_state), for bindings that allocate it themselves. */",
@@ -728,6 +845,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         "}",
         "",
         *([_integral_code(policy.integral_settings.speed_m_s is not None)] if integral else []),
+        *([_allocation_code()] if allocation is not None else []),
         *([_DT_CODE] if stepped else []),
         _pid_code(policy) if cascade else _motor_code(policy),
     ])
@@ -794,6 +912,16 @@ class CPolicy:
             lib.quadrl_policy_integral_enabled.argtypes = []
             lib.quadrl_policy_integral_enabled.restype = ctypes.c_int
             self.has_integral = bool(lib.quadrl_policy_integral_enabled())
+        self.carries_allocation = hasattr(lib, "quadrl_policy_motor_allocation")
+        """The export has the motor allocation's code (it may be built without it)."""
+        self.has_allocation = False
+        """The build re-scales the commands (not -DQUADRL_POLICY_NO_ALLOCATION)."""
+        if self.carries_allocation:
+            lib.quadrl_policy_motor_allocation.argtypes = [ptr, ptr]
+            lib.quadrl_policy_motor_allocation.restype = None
+            lib.quadrl_policy_allocation_enabled.argtypes = []
+            lib.quadrl_policy_allocation_enabled.restype = ctypes.c_int
+            self.has_allocation = bool(lib.quadrl_policy_allocation_enabled())
         self.history: int | None = None
         """The adaptive controller's window (steps), None for the paper's controllers."""
         self.input_size = OBS_SIZE
@@ -838,6 +966,16 @@ class CPolicy:
             self.lib.quadrl_policy_position_integral(s, out.ctypes.data + 24 * i)
         return out
 
+    def allocation(self) -> np.ndarray:
+        """``(N, 8)`` float64: each vehicle's motor allocation after the last step (``quadrl_policy_motor_allocation``,
+        the layout of the ONNX export's allocation state: the estimates, then the averaged commands)."""
+        if not self.carries_allocation:
+            raise ValueError("this export keeps no motor allocation")
+        out = np.empty((self.n, STATE_SIZE), np.float64)
+        for i, s in enumerate(self._state_ptrs):
+            self.lib.quadrl_policy_motor_allocation(s, out.ctypes.data + 8 * STATE_SIZE * i)
+        return out
+
     def window(self) -> np.ndarray:
         """``(N, 16 K + 1)`` float32: each vehicle's window after the last step (``quadrl_policy_window``,
         the layout of the ONNX export's window state)."""
@@ -868,7 +1006,8 @@ class CPolicy:
 
 class CController:
     """A :class:`~quadrl.controllers.base.Controller` that flies a compiled C export (all of it
-    runs in C: the position integral, the policy, and the cascade's velocity PID and allocation)."""
+    runs in C: the position integral, the policy, the motor allocation where the file asks for one,
+    and the cascade's velocity PID and its mixer)."""
 
     def __init__(self, library: str | Path, name: str = "exported (c)"):
         self.policy = CPolicy(library)
@@ -876,10 +1015,12 @@ class CController:
 
     def reset(self, n: int, dt: float) -> None:
         compiled = self.policy.dt_s
-        stepped = self.policy.has_target or self.policy.has_integral or self.policy.history is not None
+        stepped = (self.policy.has_target or self.policy.has_integral or self.policy.history is not None
+                   or self.policy.has_allocation)
         if stepped and not math.isclose(dt, compiled, rel_tol=1e-12):
             what = ("runs its velocity PID" if self.policy.has_target else
-                    "steps its position integral" if self.policy.has_integral else "reads its control period")
+                    "steps its position integral" if self.policy.has_integral else
+                    "reads its control period" if self.policy.history is not None else "steps its motor allocation")
             raise ValueError(f"the C export {what} at dt = {compiled} s ({1.0 / compiled:g} Hz); got dt = {dt} s "
                              "(compile with -DQUADRL_POLICY_DT_S=... for another rate)")
         self.policy.reset(n)

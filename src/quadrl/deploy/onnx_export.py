@@ -48,6 +48,15 @@ runs its network on the input row and on each of its mirror images (``Gather`` o
 controller (the half turn: ``0.5 * (a + b[:, [2, 3, 0, 1]])``); ``quadrl.symmetry`` in
 ``metadata_props`` holds the tables and the rule. The window and the integral are the same; the graph reads and writes the same tensors.
 
+A policy whose file asks for a motor allocation (:mod:`quadrl.policy.allocation`) has one more
+state: input ``allocation`` float64 ``[N, 8]`` (the efficiency estimates ``e``, then the averaged
+squared commands ``m``; ones at the start of a flight) and output ``allocation_out``, to feed back.
+The network's clipped action (the one the window keeps) is re-scaled after the window's update and
+``action`` is what the motors are sent; the float64 steps are
+:meth:`~quadrl.policy.allocation.MotorAllocation.allocate`'s, one rounding each in its order, so the
+state is the Python one bit for bit given the same action (``quadrl.motor_allocation`` in
+``metadata_props``: the constants and the rule). ``export(..., allocation=False)`` leaves it out.
+
 ``export(..., integral=False)`` writes the network alone (``obs`` -> ``action``, no state): the
 controller ``quadrl.controllers.load(NAME, integral=False)`` flies, the file of before the integral
 existed, byte for byte.
@@ -72,8 +81,10 @@ import numpy as np
 
 from quadrl import __version__
 from quadrl.controllers.base import Targets, check_observations
-from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, integral_constants, integral_rule,
-                                  symmetry_constants, symmetry_rule, window_constants, window_rule, window_size)
+from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, allocation_constants, allocation_rule,
+                                  integral_constants, integral_rule, symmetry_constants, symmetry_rule, window_constants,
+                                  window_rule, window_size)
+from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, AllocationSettings
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, period_entry
 from quadrl.policy.integral import IntegralSettings
 from quadrl.policy.symmetry import ELEMENTS, mirror_tables
@@ -92,6 +103,9 @@ INTEGRAL_KEY = "quadrl.position_integral"
 WINDOW_INPUT, WINDOW_OUTPUT = "window", "window_out"
 """The adaptive controller's window: float32 ``[N, 16 K + 1]`` in and out."""
 WINDOW_KEY = "quadrl.history_window"
+ALLOCATION_INPUT, ALLOCATION_OUTPUT = "allocation", "allocation_out"
+"""The motor allocation: float64 ``[N, 8]`` in and out (ones at the start of a flight)."""
+ALLOCATION_KEY = "quadrl.motor_allocation"
 SYMMETRY_KEY = "quadrl.symmetry"
 """The symmetry the graph averages its network over (:mod:`quadrl.policy.symmetry`), where it does."""
 
@@ -205,14 +219,14 @@ def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str) ->
     return nodes, initializers, "window.input"
 
 
-def _window_out_nodes(helper, numpy_helper, history: int, seen: str) -> tuple[list, list]:
-    """``WINDOW_OUTPUT``: ``seen`` and the action enter the window at the front, the oldest
-    leave, the flag is 1."""
+def _window_out_nodes(helper, numpy_helper, history: int, seen: str, action: str = OUTPUT) -> tuple[list, list]:
+    """``WINDOW_OUTPUT``: ``seen`` and the network's ``action`` enter the window at the front, the
+    oldest leave, the flag is 1."""
     n = helper.make_node
     k = history
     initializers = [numpy_helper.from_array(np.array([[1.0]], np.float32), "window.one_float")]
     nodes = [n("Expand", ["window.one_float", "window.column_shape"], ["window.started_out"], name="window.started_out")]
-    parts_obs, parts_act = [seen], [OUTPUT]
+    parts_obs, parts_act = [seen], [action]
     if k > 1:
         initializers += [numpy_helper.from_array(np.array([(k - 1) * OBS_WIDTH], np.int64), "window.kept_obs_end"),
                          numpy_helper.from_array(np.array([(k - 1) * ACT_WIDTH], np.int64), "window.kept_act_end")]
@@ -223,6 +237,74 @@ def _window_out_nodes(helper, numpy_helper, history: int, seen: str) -> tuple[li
         parts_obs.append("window.kept_obs")
         parts_act.append("window.kept_act")
     nodes.append(n("Concat", [*parts_obs, *parts_act, "window.started_out"], [WINDOW_OUTPUT], name="window.out", axis=1))
+    return nodes, initializers
+
+
+def _allocation_nodes(helper, numpy_helper, dt_s: float, settings: AllocationSettings, command: str) -> tuple[list, list]:
+    """Nodes and initializers that step the motor allocation (``ALLOCATION_INPUT`` ->
+    ``ALLOCATION_OUTPUT``) on the network's clipped action ``command`` and write ``OUTPUT``, the
+    re-scaled commands: :meth:`~quadrl.policy.allocation.MotorAllocation.allocate`'s float64
+    operations in its order (the mean ``((h_1 + h_2) + (h_3 + h_4)) * 0.25``, the rates' square
+    ``(p*p + q*q) + r*r``), so the state is the Python one bit for bit."""
+    from onnx import TensorProto
+
+    def const(name, value, dtype=np.float64):
+        return numpy_helper.from_array(np.array(value, dtype), name)
+
+    initializers = [
+        const("allocation.axes", [1], np.int64), const("allocation.e_starts", [0], np.int64),
+        const("allocation.e_ends", [4], np.int64), const("allocation.m_starts", [4], np.int64),
+        const("allocation.m_ends", [8], np.int64), const("allocation.rate_starts", [9], np.int64),
+        const("allocation.rate_ends", [12], np.int64), const("allocation.split4", [1, 1, 1, 1], np.int64),
+        const("allocation.split3", [1, 1, 1], np.int64),
+        const("allocation.one", 1.0), const("allocation.minus_one", -1.0), const("allocation.zero", 0.0),
+        const("allocation.quarter", 0.25), const("allocation.eps", COMMAND_EPS),
+        const("allocation.average", min(1.0, dt_s / settings.average_s)),  # as Python's min(1.0, dt / T)
+        const("allocation.gain_dt", settings.gain_per_s * dt_s),
+        const("allocation.gate2", settings.rate_gate * settings.rate_gate),
+        const("allocation.floor", settings.floor),
+    ]
+    n = helper.make_node
+    a = "allocation."
+    nodes = [
+        n("Cast", [command], [f"{a}a"], name=f"{a}a", to=TensorProto.DOUBLE),  # already in [-1, 1]
+        n("Add", [f"{a}a", f"{a}one"], [f"{a}one_plus"], name=f"{a}one_plus"),
+        n("Slice", [ALLOCATION_INPUT, f"{a}e_starts", f"{a}e_ends", f"{a}axes"], [f"{a}e_in"], name=f"{a}e_in"),
+        n("Slice", [ALLOCATION_INPUT, f"{a}m_starts", f"{a}m_ends", f"{a}axes"], [f"{a}m_in"], name=f"{a}m_in"),
+        n("Mul", [f"{a}one_plus", f"{a}one_plus"], [f"{a}squared"], name=f"{a}squared"),
+        n("Sub", [f"{a}squared", f"{a}m_in"], [f"{a}m_gap"], name=f"{a}m_gap"),
+        n("Mul", [f"{a}average", f"{a}m_gap"], [f"{a}m_step"], name=f"{a}m_step"),
+        n("Add", [f"{a}m_in", f"{a}m_step"], [f"{a}m"], name=f"{a}m"),
+        n("Add", [f"{a}m", f"{a}eps"], [f"{a}held"], name=f"{a}held"),
+        n("Split", [f"{a}held", f"{a}split4"], [f"{a}h1", f"{a}h2", f"{a}h3", f"{a}h4"], name=f"{a}held_split", axis=1),
+        n("Add", [f"{a}h1", f"{a}h2"], [f"{a}h12"], name=f"{a}h12"),
+        n("Add", [f"{a}h3", f"{a}h4"], [f"{a}h34"], name=f"{a}h34"),
+        n("Add", [f"{a}h12", f"{a}h34"], [f"{a}h_sum"], name=f"{a}h_sum"),
+        n("Mul", [f"{a}h_sum", f"{a}quarter"], [f"{a}h_mean"], name=f"{a}h_mean"),
+        n("Slice", [INPUT, f"{a}rate_starts", f"{a}rate_ends", f"{a}axes"], [f"{a}rates32"], name=f"{a}rates32"),
+        n("Cast", [f"{a}rates32"], [f"{a}rates"], name=f"{a}rates", to=TensorProto.DOUBLE),
+        n("Split", [f"{a}rates", f"{a}split3"], [f"{a}p", f"{a}q", f"{a}r"], name=f"{a}rates_split", axis=1),
+        *(n("Mul", [f"{a}{c}", f"{a}{c}"], [f"{a}{c}{c}"], name=f"{a}{c}{c}") for c in "pqr"),
+        n("Add", [f"{a}pp", f"{a}qq"], [f"{a}pq"], name=f"{a}pq"),
+        n("Add", [f"{a}pq", f"{a}rr"], [f"{a}rate2"], name=f"{a}rate2"),
+        n("LessOrEqual", [f"{a}rate2", f"{a}gate2"], [f"{a}steady"], name=f"{a}steady"),
+        n("Where", [f"{a}steady", f"{a}gain_dt", f"{a}zero"], [f"{a}step"], name=f"{a}step"),
+        n("Div", [f"{a}held", f"{a}h_mean"], [f"{a}ratio"], name=f"{a}ratio"),
+        n("Sub", [f"{a}ratio", f"{a}one"], [f"{a}excess"], name=f"{a}excess"),
+        n("Mul", [f"{a}step", f"{a}excess"], [f"{a}change"], name=f"{a}change"),
+        n("Sub", [f"{a}one", f"{a}change"], [f"{a}factor_raw"], name=f"{a}factor_raw"),
+        n("Max", [f"{a}factor_raw", f"{a}zero"], [f"{a}factor"], name=f"{a}factor"),
+        n("Mul", [f"{a}e_in", f"{a}factor"], [f"{a}e_stepped"], name=f"{a}e_stepped"),
+        n("ReduceMax", [f"{a}e_stepped"], [f"{a}e_top"], name=f"{a}e_top", axes=[1], keepdims=1),
+        n("Div", [f"{a}e_stepped", f"{a}e_top"], [f"{a}e_ratio"], name=f"{a}e_ratio"),
+        n("Max", [f"{a}e_ratio", f"{a}floor"], [f"{a}e"], name=f"{a}e"),
+        n("Concat", [f"{a}e", f"{a}m"], [ALLOCATION_OUTPUT], name=f"{a}out", axis=1),
+        n("Sqrt", [f"{a}e"], [f"{a}root"], name=f"{a}root"),
+        n("Div", [f"{a}one_plus", f"{a}root"], [f"{a}scaled"], name=f"{a}scaled"),
+        n("Sub", [f"{a}scaled", f"{a}one"], [f"{a}sent_raw"], name=f"{a}sent_raw"),
+        n("Clip", [f"{a}sent_raw", f"{a}minus_one", f"{a}one"], [f"{a}sent"], name=f"{a}sent"),
+        n("Cast", [f"{a}sent"], [OUTPUT], name=f"{a}sent_float", to=TensorProto.FLOAT),
+    ]
     return nodes, initializers
 
 
@@ -301,9 +383,15 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
     # onnxruntime's Tanh overshoots 1 by up to 2 ulp near |x| = 9; SPEC 9 promises [-1, 1].
     initializers += [numpy_helper.from_array(np.array(-1.0, np.float32), "action.min"),
                      numpy_helper.from_array(np.array(1.0, np.float32), "action.max")]
-    nodes.append(helper.make_node("Clip", [current, "action.min", "action.max"], [OUTPUT], name="action.clip"))
+    allocated = policy.allocation_settings is not None
+    command = "network.action" if allocated else OUTPUT  # the network's action, which the window keeps
+    nodes.append(helper.make_node("Clip", [current, "action.min", "action.max"], [command], name="action.clip"))
     if windowed:
-        more_nodes, more_initializers = _window_out_nodes(helper, numpy_helper, policy.history, seen)
+        more_nodes, more_initializers = _window_out_nodes(helper, numpy_helper, policy.history, seen, command)
+        nodes += more_nodes
+        initializers += more_initializers
+    if allocated:
+        more_nodes, more_initializers = _allocation_nodes(helper, numpy_helper, policy.dt_s, policy.allocation_settings, command)
         nodes += more_nodes
         initializers += more_initializers
     inputs = [helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["N", OBS_SIZE])]
@@ -326,6 +414,12 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         doc += f". Network input: {window_rule(policy.history, policy.dt_s)}"
     if policy.symmetry is not None:
         doc += f". Action: {symmetry_rule(policy.history, policy.symmetry)}"
+    if allocated:
+        inputs.append(helper.make_tensor_value_info(ALLOCATION_INPUT, TensorProto.DOUBLE, ["N", STATE_SIZE]))
+        outputs.append(helper.make_tensor_value_info(ALLOCATION_OUTPUT, TensorProto.DOUBLE, ["N", STATE_SIZE]))
+        doc += (f". Motor allocation: {ALLOCATION_INPUT} [N, {STATE_SIZE}] float64 (ones at the start of a flight) -> "
+                f"{ALLOCATION_OUTPUT} (feed it back as {ALLOCATION_INPUT} at the next step); "
+                f"{allocation_rule(policy.dt_s, policy.allocation_settings)}")
     graph = helper.make_graph(nodes, f"quadrl_{policy.controller.replace('-', '_')}", inputs, outputs,
                               initializer=initializers)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], ir_version=IR_VERSION,
@@ -346,6 +440,10 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         props[RATE_KEY] = rate
     if policy.symmetry is not None:
         props[SYMMETRY_KEY] = json.dumps(symmetry_constants(policy.symmetry, policy.history), sort_keys=True)
+    if allocated:
+        props[ALLOCATION_KEY] = json.dumps({**allocation_constants(policy.dt_s, policy.allocation_settings),
+                                            "input": ALLOCATION_INPUT, "output": ALLOCATION_OUTPUT}, sort_keys=True)
+        props[RATE_KEY] = rate
     helper.set_model_props(model, props)
     onnx.checker.check_model(model)
     return model.SerializeToString(deterministic=True)
@@ -392,18 +490,25 @@ class OnnxController:
         window = json.loads(meta[WINDOW_KEY]) if WINDOW_KEY in meta else None
         self.window_size = window["state_size"] if window is not None else 0
         """Floats of the adaptive window state (0: none)."""
-        constants = json.loads(meta[INTEGRAL_KEY]) if self.carries_integral else window
+        self.carries_allocation = ALLOCATION_KEY in meta
+        """The graph steps a motor allocation (state ``allocation`` [N, 8])."""
+        constants = (json.loads(meta[INTEGRAL_KEY]) if self.carries_integral else window if window is not None
+                     else json.loads(meta[ALLOCATION_KEY]) if self.carries_allocation else None)
         self.dt_s: float | None = constants["dt_s"] if constants is not None else None
         """The control period the graph's state is stepped with (None: the network alone)."""
         self.integral: np.ndarray | None = None
         """``(N, 3)`` float64: the position integral after the last step (graphs that carry one)."""
         self.window: np.ndarray | None = None
         """``(N, window_size)`` float32: the window after the last step (adaptive graphs)."""
+        self.allocation: np.ndarray | None = None
+        """``(N, 8)`` float64: the motor allocation's state after the last step (graphs that carry one)."""
         self.n: int | None = None
 
     def reset(self, n: int, dt: float) -> None:
         if self.dt_s is not None and not math.isclose(dt, self.dt_s, rel_tol=1e-12):
-            what = "steps its position integral" if self.carries_integral else "reads its control period"
+            what = ("steps its position integral" if self.carries_integral else
+                    "reads its control period" if self.window_size or not self.carries_allocation else
+                    "steps its motor allocation")
             raise ValueError(f"{self.path} {what} at dt = {self.dt_s} s ({1.0 / self.dt_s:g} Hz); "
                              f"got dt = {dt} s (its dt is a constant of the graph: export with --control-hz)")
         self.n = n
@@ -411,21 +516,25 @@ class OnnxController:
             self.integral = np.zeros((n, 3))
         if self.window_size:
             self.window = np.zeros((n, self.window_size), np.float32)
+        if self.carries_allocation:
+            self.allocation = np.ones((n, STATE_SIZE))
         if self.pid is not None:
             self.pid.reset(n, dt)
 
     def policy(self, obs: np.ndarray) -> np.ndarray:
         """The graph's output for observations ``(N, 12)`` (a stateless graph: the network alone)."""
-        if self.carries_integral or self.window_size:
-            raise ValueError(f"{self.path} carries state (the position integral or a window): use step(obs, state)")
+        if self.carries_integral or self.window_size or self.carries_allocation:
+            raise ValueError(f"{self.path} carries state (the position integral, a window or a motor allocation): "
+                             "use step(obs, state)")
         return self.session.run([OUTPUT], {INPUT: np.ascontiguousarray(obs, dtype=np.float32)})[0]
 
-    def step(self, obs: np.ndarray, state: np.ndarray | None = None,
-             window: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+    def step(self, obs: np.ndarray, state: np.ndarray | None = None, window: np.ndarray | None = None,
+             allocation: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """One step of the graph for observations ``(N, 12)`` and its state after the previous
         step: ``state`` the integral ``(N, 3)`` float64 (graphs with one), ``window`` ``(N,
-        window_size)`` float32 (adaptive graphs). Returns ``(action, state_out)``,
-        ``(action, window_out)`` or ``(action, state_out, window_out)``, as the graph carries them."""
+        window_size)`` float32 (adaptive graphs), ``allocation`` ``(N, 8)`` float64 (graphs with a
+        motor allocation). Returns the action, then ``state_out``, ``window_out`` and
+        ``allocation_out`` in that order, those the graph carries."""
         feed = {INPUT: np.ascontiguousarray(obs, dtype=np.float32)}
         outputs = [OUTPUT]
         if self.carries_integral:
@@ -434,19 +543,24 @@ class OnnxController:
         if self.window_size:
             feed[WINDOW_INPUT] = np.ascontiguousarray(window, dtype=np.float32)
             outputs.append(WINDOW_OUTPUT)
+        if self.carries_allocation:
+            feed[ALLOCATION_INPUT] = np.ascontiguousarray(allocation, dtype=np.float64)
+            outputs.append(ALLOCATION_OUTPUT)
         return tuple(self.session.run(outputs, feed))
 
     def act(self, obs: np.ndarray, targets: Targets) -> np.ndarray:
         from quadrl.controllers.velocity_commands import velocity_setpoints
 
         obs = check_observations(obs, self.n, self.name)
-        if self.carries_integral or self.window_size:
-            out = list(self.step(obs, self.integral, self.window))
+        if self.carries_integral or self.window_size or self.carries_allocation:
+            out = list(self.step(obs, self.integral, self.window, self.allocation))
             action = out.pop(0)
             if self.carries_integral:
                 self.integral = out.pop(0)
             if self.window_size:
                 self.window = out.pop(0)
+            if self.carries_allocation:
+                self.allocation = out.pop(0)
         else:
             action = self.policy(obs)
         if self.pid is None:

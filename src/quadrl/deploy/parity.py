@@ -66,12 +66,14 @@ class _Recorder:
         return action
 
 
-def record_flights(controller: Controller, tests: int = 8, seed: int = 0) -> Flights:
-    """Fly tests ``0 .. tests - 1`` of the payload course (with the paper's disturbances) and
-    record every step (vehicles whose flight ended keep being stepped with a zero observation, as
-    in :func:`fly_batch`)."""
+def record_flights(controller: Controller, tests: int = 8, seed: int = 0, task: str = "payload",
+                   disturbances=None) -> Flights:
+    """Fly tests ``0 .. tests - 1`` of the payload course (with the paper's disturbances; or
+    ``task`` with ``disturbances``, as :class:`~quadrl.eval.protocol.EvaluationConfig`) and record
+    every step (vehicles whose flight ended keep being stepped with a zero observation, as in
+    :func:`fly_batch`)."""
     recorder = _Recorder(controller)
-    config = EvaluationConfig(task="payload", successes=tests, max_tests=tests, seed=seed)
+    config = EvaluationConfig(task=task, disturbances=disturbances, successes=tests, max_tests=tests, seed=seed)
     rows, _ = fly_batch(recorder, config, 0, tests)
     integral = np.stack(recorder.integral) if recorder.integral else None
     return Flights(np.stack(recorder.obs), np.stack(recorder.yaw), np.stack(recorder.actions), rows, integral)
@@ -169,23 +171,73 @@ def shadow_window(reference, obs_steps: np.ndarray, dt: float, export_step) -> d
     :class:`~quadrl.controllers.learned.LearnedController`: its actor, window, integral and the
     integral's settings) side by side over ``obs_steps`` ``(T, N, 12)`` from a reset, the Python
     side adopting the export's window after every step. ``export_step(obs)`` is one step of the
-    export from its own state: ``(action (N, 4), window after the step (N, 16 K + 1))``.
+    export from its own state: ``(action (N, 4), window after the step (N, 16 K + 1))``, and where
+    the reference flies a motor allocation, its state after the step ``(N, 8)`` third: the Python
+    allocation then re-scales the Python action from the export's state of the step before.
 
     Returns the largest action difference, the largest difference of the window's actions, and
     whether the window's observations and started flags were the same bits at every step."""
     n = obs_steps.shape[1]
     reference.reset(n, dt)
-    inputs = reference.inputs
+    inputs, allocation = reference.inputs, reference.allocation
     worst_action = worst_window_action = 0.0
     same_observations = True
     split = reference.history * OBS_WIDTH
     for obs in obs_steps:
-        expected = reference.actions(inputs.rows(np.asarray(obs, np.float64)))
+        obs64 = np.asarray(obs, np.float64)
+        expected = reference.actions(inputs.rows(obs64))
         inputs.acted(expected)
-        got, window = export_step(obs)
+        got, window, *allocated = export_step(obs)
+        if allocation is not None:
+            expected = allocation.allocate(expected, obs64)
+            allocation.adopt(allocated[0])
         mine = window_state(inputs)
         worst_action = max(worst_action, float(np.abs(got - expected).max()))
         worst_window_action = max(worst_window_action, float(np.abs(window[:, split:-1] - mine[:, split:-1]).max()))
         same_observations &= bool(np.array_equal(window[:, :split], mine[:, :split]) and np.array_equal(window[:, -1], mine[:, -1]))
         adopt_window(inputs, window)
     return {"action": worst_action, "window_action": worst_window_action, "same_observations": same_observations}
+
+
+def lockstep_allocation(settings, obs_steps: np.ndarray, dt: float, allocated_step, plain_step) -> dict:
+    """Fly an export with the motor allocation and the same export without it
+    (``allocation=False``, or C built with ``-DQUADRL_POLICY_NO_ALLOCATION``) side by side over
+    ``obs_steps`` ``(T, N, 12)`` from a reset, and a Python
+    :class:`~quadrl.policy.allocation.MotorAllocation` (``settings``) on the plain export's
+    actions, which are the allocated export's network actions to the bit (the allocation sits
+    after everything the network reads). ``allocated_step(obs)`` gives ``(action (N, 4), allocation
+    state after the step (N, 8))``, ``plain_step(obs)`` the action.
+
+    Returns whether the actions sent and the state were the Python ones bit for bit at every step,
+    the first step where they were not (None), and how far the estimates moved from 1."""
+    from quadrl.policy.allocation import MotorAllocation
+
+    n = obs_steps.shape[1]
+    python = MotorAllocation(n, dt, settings)
+    moved = 0.0
+    for t, obs in enumerate(obs_steps):
+        sent, state = allocated_step(obs)
+        expected = python.allocate(plain_step(obs), np.asarray(obs, np.float64))
+        if not (np.array_equal(sent, expected) and np.array_equal(state, python.state())):
+            return {"same": False, "first_difference": t, "moved": moved}
+        moved = max(moved, float(np.abs(python.estimate - 1.0).max()))
+    return {"same": True, "first_difference": None, "moved": moved}
+
+
+def c_window_step(policy):
+    """:func:`shadow_window`'s ``export_step`` for a compiled export (a
+    :class:`~quadrl.deploy.c_export.CPolicy` after its reset): the action, the window and, where
+    the export carries one, the motor allocation's state."""
+    def step(obs):
+        action = policy.act(obs)
+        return (action, policy.window(), *([policy.allocation()] if policy.carries_allocation else []))
+    return step
+
+
+def onnx_window_step(controller):
+    """:func:`shadow_window`'s ``export_step`` for an ONNX export (an
+    :class:`~quadrl.deploy.onnx_export.OnnxController` after its reset), its state fed back."""
+    def step(obs):
+        action = controller.act(obs, None)
+        return (action, controller.window, *([controller.allocation] if controller.carries_allocation else []))
+    return step

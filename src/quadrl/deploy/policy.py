@@ -23,6 +23,14 @@ The symmetries. A policy file may ask for its network to be averaged with its mi
 (``symmetry``, :mod:`quadrl.policy.symmetry`); :attr:`ExportedPolicy.symmetry` says so, and the
 exporters then run the network two or four times from :func:`~quadrl.policy.symmetry.mirror_tables`'
 tables, the ones the Python controller reads (:func:`symmetry_constants` records them in the provenance).
+
+The motor allocation. A policy file may ask for the network's motor commands to be re-scaled by
+in-flight estimates of the motors' efficiencies (``motor_allocation``, :mod:`quadrl.policy.allocation`);
+:attr:`ExportedPolicy.allocation_settings` says so, and the exports then carry its eight doubles per
+vehicle as a further state (ONNX ``allocation`` in, ``allocation_out`` out; C members of
+``quadrl_policy_state``), stepped by :func:`allocation_rule`, the Python operations in their order,
+so the state is the Python one bit for bit given the same commands. ``allocation=False`` exports the
+commands as the network gives them (``LearnedController(..., allocation=False)``).
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ from quadrl import __version__
 from quadrl.controllers.gains import PIDGains
 from quadrl.deploy.formats import EXPORTABLE
 from quadrl.io import file_sha256
+from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, AllocationSettings
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S, input_width, period_entry
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 from quadrl.policy.symmetry import ACTION_SOURCE, ELEMENTS, HALF_TURN, mirror_table, mirror_tables
@@ -85,6 +94,26 @@ def integral_constants(dt_s: float = CONTROL_DT_S, settings: IntegralSettings = 
     return {"enabled": True, "gain_per_s": settings.gain_per_s, "radius_m": settings.radius_m,
             "limit_m": settings.limit_m, **speed, "dt_s": dt_s, "precision": "float64",
             "rule": integral_rule(dt_s, settings)}
+
+
+def allocation_rule(dt_s: float, settings: AllocationSettings) -> str:
+    """The motor allocation as the exports compute it, in words, with its constants (as
+    :class:`~quadrl.policy.allocation.MotorAllocation`)."""
+    return ("after the network (and the window's update, which keeps the network's action a): e = (1, 1, 1, 1) and "
+            "m = (1, 1, 1, 1) at the start of every flight; at every control step, in float64, a = clip(a, -1, 1), "
+            "m <- m + min(1, dt / T) * ((1 + a)^2 - m), h = m + eps, h_mean = ((h_1 + h_2) + (h_3 + h_4)) * 0.25; "
+            "if (p^2 + q^2) + r^2 <= G * G (obs[9:12]): e <- e * max(1 - (K * dt) * (h / h_mean - 1), 0); then "
+            "e <- max(e / max(e), F); the motors are sent float32(clip((1 + a) / sqrt(e) - 1, -1, 1)). "
+            f"K = {settings.gain_per_s!r} 1/s, T = {settings.average_s!r} s, G = {settings.rate_gate!r} rad/s, "
+            f"F = {settings.floor!r}, eps = {COMMAND_EPS!r}, dt = the control period ({dt_s!r} s) "
+            "(quadrl.policy.allocation.MotorAllocation)")
+
+
+def allocation_constants(dt_s: float, settings: AllocationSettings) -> dict:
+    """The motor allocation's constants, state layout and rule, as the exports' metadata records them."""
+    return {"enabled": True, **settings.to_dict(), "command_eps": COMMAND_EPS, "dt_s": dt_s, "precision": "float64",
+            "state_size": STATE_SIZE, "state": "e_1 .. e_4 (the efficiency estimates), m_1 .. m_4 (the averaged "
+            "squared commands)", "initial": 1.0, "rule": allocation_rule(dt_s, settings)}
 
 
 def window_size(history: int) -> int:
@@ -178,6 +207,9 @@ class ExportedPolicy:
     symmetry: str | None = None
     """``"half-turn"`` or ``"half-turn+diagonals"``: the action is the network's averaged with its
     mirror images (:mod:`quadrl.policy.symmetry`), as the policy file asks; None: the network's."""
+    allocation_settings: AllocationSettings | None = None
+    """The motor allocation's K, T, G, F (:mod:`quadrl.policy.allocation`) where the policy file asks
+    for one and the export carries it; None: the network's commands are sent as they are."""
 
     @property
     def input_size(self) -> int:
@@ -243,7 +275,8 @@ def layers_of(actor, input_size: int = OBS_SIZE) -> tuple[Dense, ...]:
     return tuple(layers)
 
 
-def load_learned(controller: str, policy: str | Path | None = None, integral: bool = True, symmetry: bool = True):
+def load_learned(controller: str, policy: str | Path | None = None, integral: bool = True, symmetry: bool = True,
+                 allocation: bool = True):
     """``(LearnedController, path)`` for ``policy`` (default: the shipped policy of
     ``controller``): what ``quadrl.controllers.load(controller, policy=..., integral=...)`` flies.
 
@@ -260,7 +293,7 @@ def load_learned(controller: str, policy: str | Path | None = None, integral: bo
     if path.stat().st_size == 0:
         raise ValueError(f"policy file {path} is empty")
     try:
-        learned = LearnedController(controller, path, integral=integral, symmetry=symmetry)
+        learned = LearnedController(controller, path, integral=integral, symmetry=symmetry, allocation=allocation)
     except ValueError:
         raise
     except Exception as err:  # a file no loader can read: one line, not a traceback
@@ -287,7 +320,7 @@ def control_period(control_hz: float | None) -> float:
 
 
 def read_policy(controller: str, policy: str | Path | None = None, integral: bool = True,
-                control_hz: float | None = None, symmetry: bool = True) -> ExportedPolicy:
+                control_hz: float | None = None, symmetry: bool = True, allocation: bool = True) -> ExportedPolicy:
     """The :class:`ExportedPolicy` of ``policy`` (default: the shipped policy of ``controller``),
     read through the controller that flies it (:func:`load_learned`, with its errors);
     ``integral``: with the position integral (the default, as ``LearnedController``) or the
@@ -295,14 +328,15 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
     provenance of an integral export says so (``position_integral``: its constants and rule); that
     of a network-only one is as it was before the integral existed; an adaptive one records its
     window (``history_window``: :func:`window_constants`); ``symmetry``: the mirror average the file
-    asks for (default) or the network as trained."""
+    asks for (default) or the network as trained; ``allocation``: the motor allocation the file asks
+    for (default; ``motor_allocation``: :func:`allocation_constants`) or the commands as they are."""
     from quadrl.io import git_commit
 
     dt_s = control_period(control_hz)
-    learned, path = load_learned(controller, policy, integral, symmetry)
-    if learned.allocation_settings is not None:  # an export without it would fly another controller
-        raise ValueError(f"policy file {path} asks for a motor allocation (motor_allocation, quadrl.policy.allocation), "
-                         "which the ONNX and C exports do not carry yet; export a file without it")
+    learned, path = load_learned(controller, policy, integral, symmetry, allocation)
+    if learned.allocation_settings is not None and learned.pid is not None:
+        raise ValueError(f"policy file {path} asks a cascade for a motor allocation (motor_allocation), which the "
+                         "exports do not carry beside the velocity PID; export it with --no-allocation")
     metadata = {k: v for k, v in learned.metadata.items() if k != "actor"}
     gains = learned.pid.gains if learned.pid is not None else None
     provenance = {
@@ -315,7 +349,8 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
         "observation": OBSERVATION_MEANING,
         "action": ACTION_MEANING[controller],
     }
-    stepped = gains is not None or learned.use_integral or learned.history is not None
+    allocated = learned.allocation_settings
+    stepped = gains is not None or learned.use_integral or learned.history is not None or allocated is not None
     if gains is not None:
         provenance["velocity_gains"] = gains.to_dict()
     if learned.use_integral:
@@ -324,6 +359,8 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
         provenance["history_window"] = window_constants(learned.history, dt_s)
     if learned.symmetry is not None:
         provenance["symmetry"] = symmetry_constants(learned.symmetry, learned.history)
+    if allocated is not None:
+        provenance["motor_allocation"] = allocation_constants(dt_s, allocated)
     if stepped:
         provenance["control_rate_hz"] = 1.0 / dt_s  # [SPEC 5: 40 Hz by default]
     elif control_hz is not None:
@@ -331,4 +368,4 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
                          "control period; leave control_hz out")
     width = OBS_SIZE if learned.history is None else input_width(learned.history)
     return ExportedPolicy(controller, layers_of(learned.actor, width), gains, provenance, learned.use_integral,
-                          learned.history, dt_s, learned.integral_settings, learned.symmetry)
+                          learned.history, dt_s, learned.integral_settings, learned.symmetry, allocated)

@@ -7,16 +7,20 @@ selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training c
 
     .venv/bin/python -m quadrl.pipeline.ship RUN_DIR NAME --command "quadrl train ..." [--selection SELECTION_JSON]
         [--integral-radius R] [--integral-limit L] [--integral-gain K] [--integral-speed S]
-        [--symmetry half-turn|half-turn+diagonals]
+        [--symmetry half-turn|half-turn+diagonals] [--motor-allocation] [--allocation-* ...]
     .venv/bin/python -m quadrl.pipeline.ship NAME --reselect --selection SELECTION_JSON --command "..."
-    .venv/bin/python -m quadrl.pipeline.ship NAME --reflown [--integral-* ...] [--symmetry half-turn|half-turn+diagonals] --command "..."
+    .venv/bin/python -m quadrl.pipeline.ship NAME --reflown [--integral-* ...] [--symmetry half-turn|half-turn+diagonals]
+        [--motor-allocation] [--allocation-gain K] [--allocation-average T] [--allocation-gate G] [--allocation-floor F]
+        --command "..."
 
 ``--integral-*`` ship the policy with its own position-integral constants
 (:class:`quadrl.policy.integral.IntegralSettings`, recorded in the policy file's metadata, so
 every loader and export flies them); ``--symmetry half-turn`` (or ``half-turn+diagonals``) ships it averaged with its mirror
-image (:mod:`quadrl.policy.symmetry`, recorded the same way). The tensors stay the run's.
+image (:mod:`quadrl.policy.symmetry`, recorded the same way); ``--motor-allocation`` ships it with
+the motor allocation (:mod:`quadrl.policy.allocation`: the module's K, T, G, F, or those the
+``--allocation-*`` options give, which imply it). The tensors stay the run's.
 ``--reflown`` changes only those flight settings of a policy already shipped (the given
-``--integral-*`` replace its own, the rest kept), without its run folder.
+``--integral-*`` and ``--allocation-*`` replace its own, the rest kept), without its run folder.
 
 The curves come from the selection's ``runs`` folders where it lists them
 (``python -m quadrl.pipeline.selection``), else from its policies' folders.
@@ -34,16 +38,19 @@ from pathlib import Path
 from quadrl.controllers.learned import LEARNED, load_actor, shipped_policy_path
 from quadrl.io import git_commit, write_csv, write_json
 from quadrl.policy.file import load_policy
+from quadrl.policy.allocation import AllocationSettings
 from quadrl.policy.integral import IntegralSettings
 from quadrl.policy.symmetry import SYMMETRIES, symmetry_from_metadata
 from quadrl.rl.train import CHECKPOINT, POLICY, load_checkpoint
 
 
 def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = None,
-         integral: IntegralSettings | None = None, symmetry: str | None = None) -> Path:
+         integral: IntegralSettings | None = None, symmetry: str | None = None,
+         allocation: AllocationSettings | None = None) -> Path:
     """Ship ``run_dir``'s policy as ``name``; ``integral``: the position-integral constants it
-    flies with, ``symmetry``: the symmetry it is averaged over (:mod:`quadrl.policy.symmetry`; both
-    written into the shipped policy file's metadata; None: the file as trained)."""
+    flies with, ``symmetry``: the symmetry it is averaged over (:mod:`quadrl.policy.symmetry`),
+    ``allocation``: its motor allocation (:mod:`quadrl.policy.allocation`; each written into the
+    shipped policy file's metadata; None: the file as trained)."""
     run_dir = Path(run_dir)
     policy = run_dir / POLICY
     if not policy.exists():
@@ -58,6 +65,8 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
     if symmetry is not None:
         symmetry_from_metadata({"symmetry": symmetry}, name, where="--symmetry")
         flown["symmetry"] = symmetry
+    if allocation is not None:
+        flown["motor_allocation"] = allocation.to_dict()
     if flown:
         save_with(policy, name, flown, target)
     else:
@@ -81,7 +90,8 @@ def ship(run_dir: str | Path, name: str, command: str, selection: dict | None = 
 
 
 def save_with(policy: Path, name: str, flown: dict, target: Path) -> None:
-    """``policy``'s actor and metadata, with ``flown`` (``position_integral``, ``symmetry``) added,
+    """``policy``'s actor and metadata, with ``flown`` (``position_integral``, ``symmetry``,
+    ``motor_allocation``) added,
     as ``target`` (save_policy refuses to write a file load_policy would not read)."""
     from quadrl.policy.file import save_policy
 
@@ -90,17 +100,20 @@ def save_with(policy: Path, name: str, flown: dict, target: Path) -> None:
     save_policy(target, actor, {**kept, **flown})
 
 
-def reflown(name: str, command: str, integral: dict | None = None, symmetry: str | None = None) -> Path:
+def reflown(name: str, command: str, integral: dict | None = None, symmetry: str | None = None,
+            allocation: dict | None = None) -> Path:
     """Fly a shipped policy otherwise: its file gets ``integral`` (fields of
     :class:`~quadrl.policy.integral.IntegralSettings` that replace those it flies with now, the
-    rest kept) and ``symmetry`` in its metadata, and its provenance the same fields and
+    rest kept), ``symmetry`` and ``allocation`` (fields of
+    :class:`~quadrl.policy.allocation.AllocationSettings` over those it flies with, else the
+    module's; ``{}``: the module's) in its metadata, and its provenance the same fields and
     ``command``. The tensors, the training provenance and the curves stay; no run folder is
     needed (the one it was trained in may be long gone)."""
     target = shipped_policy_path(name)
     if not target.exists():
         raise ValueError(f"no {name!r} policy is shipped to fly otherwise: ship a run with `python -m quadrl.pipeline.ship RUN_DIR {name} ...`")
-    if not integral and symmetry is None:
-        raise ValueError("--reflown needs --integral-* or --symmetry: what to fly otherwise")
+    if not integral and symmetry is None and allocation is None:
+        raise ValueError("--reflown needs --integral-*, --symmetry or --motor-allocation: what to fly otherwise")
     _, metadata = load_policy(target, name)
     flown = {}
     if integral:
@@ -109,6 +122,9 @@ def reflown(name: str, command: str, integral: dict | None = None, symmetry: str
     if symmetry is not None:
         symmetry_from_metadata({"symmetry": symmetry}, name, where="--symmetry")
         flown["symmetry"] = symmetry
+    if allocation is not None:
+        now = AllocationSettings.from_metadata(metadata, where=f"policy file {target}") or AllocationSettings()
+        flown["motor_allocation"] = AllocationSettings(**{**now.to_dict(), **allocation}).to_dict()
     provenance = target.with_suffix(".json")
     meta = json.loads(provenance.read_text())
     save_with(target, name, flown, target)
@@ -175,6 +191,13 @@ def main() -> None:
                             help=f"fly the policy with the position integral's {what} instead of quadrl.policy.integral's")
     parser.add_argument("--symmetry", choices=SYMMETRIES, default=None,
                         help="fly the policy averaged with its mirror image under this symmetry (quadrl.policy.symmetry)")
+    parser.add_argument("--motor-allocation", action="store_true",
+                        help="fly the policy with the motor allocation (quadrl.policy.allocation; its K, T, G, F unless "
+                             "--allocation-* give others)")
+    for field, key, what in (("gain", "gain_per_s", "K (1/s)"), ("average", "average_s", "T (s)"),
+                             ("gate", "rate_gate", "G (rad/s)"), ("floor", "floor", "F")):
+        parser.add_argument(f"--allocation-{field}", dest=f"allocation_{key}", type=float, default=None,
+                            help=f"the motor allocation's {what} instead of quadrl.policy.allocation's (implies --motor-allocation)")
     args = parser.parse_args()
     if args.reselect and args.reflown:
         parser.error("--reselect and --reflown are two things: one at a time")
@@ -185,16 +208,20 @@ def main() -> None:
         given = {f"{k}_{unit}": v for k, unit, v in (("radius", "m", args.integral_radius), ("limit", "m", args.integral_limit),
                                                     ("gain", "per_s", args.integral_gain),
                                                     ("speed", "m_s", args.integral_speed)) if v is not None}
-        if (given or args.symmetry) and args.reselect:
-            parser.error("--integral-* and --symmetry ship a run (RUN_DIR), not with --reselect")
+        allocation = {key: getattr(args, f"allocation_{key}") for key in ("gain_per_s", "average_s", "rate_gate", "floor")
+                      if getattr(args, f"allocation_{key}") is not None}
+        allocated = allocation if (allocation or args.motor_allocation) else None
+        if (given or args.symmetry or allocated is not None) and args.reselect:
+            parser.error("--integral-*, --symmetry and --motor-allocation ship a run (RUN_DIR), not with --reselect")
         if args.reflown:
-            print(reflown(args.name, args.command, given, args.symmetry))
+            print(reflown(args.name, args.command, given, args.symmetry, allocated))
             return
         integral = IntegralSettings(**given) if given else None
         if args.reselect:
             print(reselect(args.name, selection, args.command))
         else:
-            print(ship(args.run_dir, args.name, args.command, selection, integral, args.symmetry))
+            print(ship(args.run_dir, args.name, args.command, selection, integral, args.symmetry,
+                       None if allocated is None else AllocationSettings(**allocated)))
     except (ValueError, OSError) as err:  # an unfinished run, a foreign policy, a missing file: one line
         parser.exit(2, f"ship: {err}\n")
 

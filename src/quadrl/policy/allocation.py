@@ -9,10 +9,11 @@ network flies 91% of the feasible tests with one motor at 0.3 instead of 5% (the
 policy 79%; docs/adaptive.md, round 19). This layer estimates the efficiencies in flight from the
 policy's own commands:
 
-    m_i <- m_i + (dt / T) ((1 + a_i)^2 - m_i)        the squared speed motor i is asked for, averaged
-    g_i <- g_i - K dt (u_i - mean_j u_j)              u = log(m + eps), at steps where |(p, q, r)| <= G only
-    g <- max(g - max_j g_j, log F)                   the strongest motor taken as healthy, F the floor
-    a'_i = clip((1 + a_i) / sqrt(exp(g_i)) - 1, -1, 1)   what the motors are sent
+    m_i <- m_i + min(1, dt / T) ((1 + a_i)^2 - m_i)   the squared speed motor i is asked for, averaged
+    h_i = m_i + eps
+    e_i <- e_i max(1 - K dt (h_i / mean_j h_j - 1), 0)   at steps where p^2 + q^2 + r^2 <= G^2 only
+    e <- max(e / max_j e_j, F)                       the strongest motor taken as healthy, F the floor
+    a'_i = clip((1 + a_i) / sqrt(e_i) - 1, -1, 1)    what the motors are sent
 
 (``a`` the network's action, rpm = 5323 (1 + a), thrust with rpm^2.)
 
@@ -26,12 +27,17 @@ The averages are of the squared speeds, which the thrusts and torques are linear
 instantaneous commands are biased where motors oscillate unequally); K is slow beside the
 attitude loop and the estimate rests while the vehicle turns faster than G, so that the
 oscillations of a late or slow vehicle, which change sign, do not move it (K, T, G and F measured,
-round 19). The policy's history window holds its own action ``a``, not ``a'``: it learned its
-commands on healthy motors and flies as if they were.
+round 19). Every step is an add, multiply, divide, square root or comparison, in a fixed order,
+which IEEE 754 rounds alike in numpy, C and onnxruntime, so the exports match it to the last bit
+(tests/test_export_allocation.py); round 19 measured the same rule in logarithms first, and round
+20 this form: within a test or two of it at every cell (docs/adaptive.md). The policy's history
+window holds its own action ``a``, not ``a'``: it learned its commands on healthy motors and flies
+as if they were.
 
 A policy file asks for it with ``motor_allocation`` in its metadata (:class:`AllocationSettings`);
-without it the controller flies as before. The ONNX and C exports refuse a file that asks for it
-(:func:`quadrl.deploy.policy.read_policy`) until they carry it.
+without it the controller flies as before. The ONNX and C exports carry it as state, ``(e, m)``
+per vehicle in :meth:`MotorAllocation.state`'s layout, stepped with the same operations in the same
+order (:mod:`quadrl.deploy.onnx_export`, :mod:`quadrl.deploy.c_export`).
 """
 
 from __future__ import annotations
@@ -59,11 +65,14 @@ ALLOCATION_RATE_GATE = 1.0
 110 at 0.7 and 76 without a gate (and without the average), with one motor at 0.3 56 of 75 against
 54 and 59]."""
 COMMAND_EPS = 1e-3
-"""eps in ``log(m + eps)``: a motor held at zero speed stays finite [chosen: a thousandth of the
-hover command's square, 1]."""
+"""eps added to each averaged squared command before the ratios: four motors held at zero speed
+leave a defined ratio [chosen: a thousandth of the hover command's square, 1]."""
 ALLOCATION_FLOOR = 0.2
 """F: no estimate below this efficiency [chosen: the stress ladder's weakest motor; below it the
 command a weak motor needs is past any cap the suite flies]."""
+
+STATE_SIZE = 8
+"""Doubles of allocation state per vehicle: ``e`` (4), then ``m`` (4) (:meth:`MotorAllocation.state`)."""
 
 SETTING_RANGES = {"gain_per_s": (0.0, 10.0), "average_s": (0.0, 10.0), "rate_gate": (0.0, 100.0), "floor": (0.0, 1.0)}
 """Allowed values of :class:`AllocationSettings`: each > lo and <= hi, the floor < 1 [chosen: a
@@ -104,13 +113,13 @@ class AllocationSettings:
 class MotorAllocation:
     """The efficiency estimates of ``N`` vehicles' motors and the re-scaled commands."""
 
-    __slots__ = ("log_efficiency", "mean_command", "dt", "settings")
+    __slots__ = ("estimate", "mean_command", "dt", "settings")
 
     def __init__(self, n: int, dt: float, settings: AllocationSettings):
         if not (isinstance(dt, (int, float)) and dt > 0 and math.isfinite(dt)):
             raise ValueError(f"control period dt = {dt!r} must be a positive number of seconds")
-        self.log_efficiency = np.zeros((n, 4))
-        """``(N, 4)``: g, the log of each motor's estimated efficiency (0: healthy)."""
+        self.estimate = np.ones((n, 4))
+        """``(N, 4)``: e, each motor's estimated efficiency (1: healthy)."""
         self.mean_command = np.ones((n, 4))
         """``(N, 4)``: m, each motor's squared command ``(1 + a)^2`` averaged over T (1: hover)."""
         self.dt = float(dt)
@@ -119,25 +128,41 @@ class MotorAllocation:
     def reset(self, index=None) -> None:
         """Every vehicle's motors taken as healthy again, or those at ``index``."""
         where = slice(None) if index is None else index
-        self.log_efficiency[where] = 0.0
+        self.estimate[where] = 1.0
         self.mean_command[where] = 1.0
+
+    def state(self) -> np.ndarray:
+        """``(N, 8)`` float64: the estimates ``e`` then the averaged commands ``m``, the layout of
+        the exports' allocation state (ones at the start of a flight)."""
+        return np.concatenate([self.estimate, self.mean_command], axis=1)
+
+    def adopt(self, state: np.ndarray) -> None:
+        """Take ``state`` ``(N, 8)`` (:meth:`state`'s layout) as the estimates and averages."""
+        state = np.asarray(state, np.float64)
+        self.estimate[:] = state[:, :4]
+        self.mean_command[:] = state[:, 4:]
 
     @property
     def efficiency(self) -> np.ndarray:
-        """``(N, 4)`` the estimated efficiencies."""
-        return np.exp(self.log_efficiency)
+        """``(N, 4)`` the estimated efficiencies (a copy)."""
+        return self.estimate.copy()
 
     def allocate(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Update the estimates with the policy's actions ``(N, 4)`` (in [-1, 1]) and the
         observations ``(N, 12)`` they answer, and return the re-scaled commands (float32)."""
         k = self.settings
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        self.mean_command += min(1.0, self.dt / k.average_s) * ((1.0 + a) * (1.0 + a) - self.mean_command)
-        u = np.log(self.mean_command + COMMAND_EPS)
+        one_plus = 1.0 + a
+        m = self.mean_command
+        m += min(1.0, self.dt / k.average_s) * (one_plus * one_plus - m)
+        held = m + COMMAND_EPS
+        mean = ((held[:, 0] + held[:, 1]) + (held[:, 2] + held[:, 3])) * 0.25  # the exports' order
         rates = np.asarray(obs, dtype=np.float64)[:, BODY_RATES]
-        steady = np.sqrt((rates * rates).sum(axis=1)) <= k.rate_gate
-        g = self.log_efficiency
-        g -= ((k.gain_per_s * self.dt) * steady)[:, None] * (u - u.mean(axis=1, keepdims=True))
-        g -= g.max(axis=1, keepdims=True)
-        np.maximum(g, math.log(k.floor), out=g)
-        return np.clip((1.0 + a) * np.exp(-0.5 * g) - 1.0, -1.0, 1.0).astype(np.float32)
+        p, q, r = rates[:, 0], rates[:, 1], rates[:, 2]
+        steady = ((p * p + q * q) + r * r) <= k.rate_gate * k.rate_gate
+        step = np.where(steady, k.gain_per_s * self.dt, 0.0)
+        e = self.estimate
+        e *= np.maximum(1.0 - step[:, None] * (held / mean[:, None] - 1.0), 0.0)  # at least one factor is >= 1
+        e /= np.maximum(np.maximum(e[:, 0], e[:, 1]), np.maximum(e[:, 2], e[:, 3]))[:, None]
+        np.maximum(e, k.floor, out=e)
+        return np.clip(one_plus / np.sqrt(e) - 1.0, -1.0, 1.0).astype(np.float32)
