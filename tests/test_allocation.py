@@ -157,3 +157,22 @@ def test_a_coarse_step_and_a_fast_gain_keep_the_estimates_defined():
         out = allocation.allocate(np.array([[1.0, -1.0, -1.0, -1.0]]), still)
     assert np.all(np.isfinite(out)) and np.all(np.abs(out) <= 1.0)
     assert allocation.efficiency.min() == pytest.approx(ALLOCATION_FLOOR) and allocation.efficiency.max() == 1.0
+
+
+def test_the_costs_benchmark_flies_its_variants(benchmark_script):
+    """``benchmarks/allocation_costs.py``: without the allocation no estimate moves; with one motor
+    at 0.3 every variant's estimates fall and it flies more tests than the commands as they are;
+    the yaw pattern taken out of the excess leaves a pure yaw pattern without effect."""
+    costs = benchmark_script("allocation_costs")
+    off = costs.fly("off", "motor_fault", 0.3, 16, 0)
+    assert off[1] == 1.0
+    for variant in ("shipped", "no-yaw", "no-yaw-leak"):
+        successes, lowest = costs.fly(variant, "motor_fault", 0.3, 16, 0)
+        assert lowest < 0.8 and successes > off[0], (variant, successes, lowest, off)
+    yaw_only = np.array([[0.2, -0.2, 0.2, -0.2]])
+    shipped, no_yaw = (cls(1, 0.025, AllocationSettings()) for cls in (MotorAllocation, costs.NoYawAllocation))
+    for _ in range(200):
+        for allocation in (shipped, no_yaw):
+            allocation.allocate(yaw_only, np.zeros((1, 12)))
+    assert np.all(no_yaw.efficiency == 1.0)
+    assert np.all(shipped.efficiency[0, [1, 3]] == 1.0) and np.all(shipped.efficiency[0, [0, 2]] < 0.9)

@@ -150,19 +150,32 @@ class MotorAllocation:
     def allocate(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Update the estimates with the policy's actions ``(N, 4)`` (in [-1, 1]) and the
         observations ``(N, 12)`` they answer, and return the re-scaled commands (float32)."""
-        k = self.settings
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        one_plus = 1.0 + a
+        one_plus = 1.0 + np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        excess = self._excess(one_plus)
+        step = np.where(self._steady(obs), self.settings.gain_per_s * self.dt, 0.0)
+        e = self.estimate
+        e *= np.maximum(1.0 - step[:, None] * excess, 0.0)  # at least one factor is >= 1
+        self._normalize(e)
+        return np.clip(one_plus / np.sqrt(e) - 1.0, -1.0, 1.0).astype(np.float32)
+
+    # The steps of :meth:`allocate`, each in the exports' order of operations (a candidate rule,
+    # benchmarks/allocation_costs.py, changes one of them).
+    def _excess(self, one_plus: np.ndarray) -> np.ndarray:
+        """Average the squared commands ``(1 + a)^2`` over T and return each motor's excess over
+        the four's mean, ``h / mean(h) - 1`` with ``h = m + eps``."""
         m = self.mean_command
-        m += min(1.0, self.dt / k.average_s) * (one_plus * one_plus - m)
+        m += min(1.0, self.dt / self.settings.average_s) * (one_plus * one_plus - m)
         held = m + COMMAND_EPS
-        mean = ((held[:, 0] + held[:, 1]) + (held[:, 2] + held[:, 3])) * 0.25  # the exports' order
+        mean = ((held[:, 0] + held[:, 1]) + (held[:, 2] + held[:, 3])) * 0.25
+        return held / mean[:, None] - 1.0
+
+    def _steady(self, obs: np.ndarray) -> np.ndarray:
+        """``(N,)``: the vehicles whose body rates are within G, ``(p^2 + q^2) + r^2 <= G^2``."""
         rates = np.asarray(obs, dtype=np.float64)[:, BODY_RATES]
         p, q, r = rates[:, 0], rates[:, 1], rates[:, 2]
-        steady = ((p * p + q * q) + r * r) <= k.rate_gate * k.rate_gate
-        step = np.where(steady, k.gain_per_s * self.dt, 0.0)
-        e = self.estimate
-        e *= np.maximum(1.0 - step[:, None] * (held / mean[:, None] - 1.0), 0.0)  # at least one factor is >= 1
+        return ((p * p + q * q) + r * r) <= self.settings.rate_gate * self.settings.rate_gate
+
+    def _normalize(self, e: np.ndarray) -> None:
+        """In place: the strongest motor taken as healthy, no estimate below the floor F."""
         e /= np.maximum(np.maximum(e[:, 0], e[:, 1]), np.maximum(e[:, 2], e[:, 3]))[:, None]
-        np.maximum(e, k.floor, out=e)
-        return np.clip(one_plus / np.sqrt(e) - 1.0, -1.0, 1.0).astype(np.float32)
+        np.maximum(e, self.settings.floor, out=e)

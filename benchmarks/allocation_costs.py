@@ -1,0 +1,136 @@
+"""What the motor allocation costs healthy flights, and candidate estimates against it: the
+shipped adaptive network flown on the payload course (seed 0, the paper's disturbances plus one
+SPEC 10 effect, the same tests for every variant), per condition the successes and the median over
+the tests of the lowest efficiency estimate a flight reached (1 where every motor stayed healthy).
+
+Variants (``--variants``):
+
+- ``off``: the network's commands as they are (``allocation=False``);
+- ``shipped``: :class:`quadrl.policy.allocation.MotorAllocation` as the policy file asks;
+- ``no-yaw``: the same with the yaw pattern ``(+, -, +, -)`` taken out of each step's excess
+  ``h / mean(h) - 1`` before it moves the estimates (a yaw manoeuvre asks one pair of motors for
+  more than the other for seconds, which says nothing of a motor's efficiency);
+- ``no-yaw-leak``: ``no-yaw`` with the estimates drawn back to 1 at ``LEAK_PER_S`` (a spurious
+  estimate fades; a weak motor's is held down by its commands);
+- ``mean-then-square``: the shipped rule on the square of the averaged command ``(1 + a)`` rather
+  than the average of its square (no bias from a command's variance, which noise raises);
+- ``estimate-only``: the shipped estimates, the commands sent as they are (what the estimate
+  alone does to a flight: nothing, if the controller is right).
+
+The candidates are measured here, not shipped: they live in this script.
+
+    .venv/bin/python benchmarks/allocation_costs.py [--variants off shipped no-yaw ...] [--tests 200] [--seed 0]
+
+Prints one line per variant and condition, then ``healthy_lowest_estimate_shipped: X`` (the
+median lowest estimate on the course with the paper's disturbances alone; -1 where ``shipped`` was
+not flown).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from quadrl.controllers.learned import LearnedController
+from quadrl.envs.effects import PAPER_DISTURBANCES
+from quadrl.eval.protocol import EvaluationConfig, fly_batch
+from quadrl.policy.allocation import COMMAND_EPS, MotorAllocation
+
+CONDITIONS = (("paper", None), ("latency", 4), ("noise", 0.3), ("rpm_max", 6000.0), ("payload", 3.0),
+              ("motor_fault", 0.5), ("motor_fault", 0.3))
+"""The course's conditions [chosen: the levels where round 20's stress suite showed the
+allocation's costs (latency, noise, the rpm cap, a heavy payload) and its gains (a weak motor)]."""
+YAW_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])
+"""The motors' yaw reactions on the plus frame (SPEC 1: ``b (T1 - T2 + T3 - T4)``)."""
+LEAK_PER_S = 0.05
+"""``no-yaw-leak``'s pull of every estimate back to 1 (1/s) [chosen: a fifth of the gain K]."""
+
+
+class NoYawAllocation(MotorAllocation):
+    """``MotorAllocation`` with the yaw pattern taken out of the excess."""
+
+    def _excess(self, one_plus: np.ndarray) -> np.ndarray:
+        excess = super()._excess(one_plus)
+        yaw = ((excess[:, 0] - excess[:, 1]) + (excess[:, 2] - excess[:, 3])) * 0.25
+        return excess - yaw[:, None] * YAW_PATTERN
+
+
+class LeakyNoYawAllocation(NoYawAllocation):
+    """``NoYawAllocation`` with the estimates drawn back to 1 at ``LEAK_PER_S``."""
+
+    def _normalize(self, e: np.ndarray) -> None:
+        e += (LEAK_PER_S * self.dt) * (1.0 - e)
+        super()._normalize(e)
+
+
+class MeanThenSquareAllocation(MotorAllocation):
+    """The shipped rule with ``m`` the averaged command ``1 + a``, squared after the average."""
+
+    def _excess(self, one_plus: np.ndarray) -> np.ndarray:
+        m = self.mean_command
+        m += min(1.0, self.dt / self.settings.average_s) * (one_plus - m)
+        held = m * m + COMMAND_EPS
+        return held / held.mean(axis=1, keepdims=True) - 1.0
+
+
+class EstimateOnlyAllocation(MotorAllocation):
+    """The shipped estimates, moved as in flight, with the network's commands sent as they are."""
+
+    def allocate(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        super().allocate(action, obs)
+        return np.asarray(action, np.float32)
+
+
+VARIANTS = {"off": None, "shipped": MotorAllocation, "no-yaw": NoYawAllocation, "no-yaw-leak": LeakyNoYawAllocation,
+            "mean-then-square": MeanThenSquareAllocation, "estimate-only": EstimateOnlyAllocation}
+
+
+class Watched:
+    """The shipped adaptive controller with the variant's allocation, keeping each flight's lowest estimate."""
+
+    def __init__(self, variant: str):
+        self.inner = LearnedController("adaptive", allocation=variant != "off")
+        self.name, self.allocation_class = "adaptive", VARIANTS[variant]
+
+    def reset(self, n: int, dt: float) -> None:
+        self.inner.reset(n, dt)
+        if self.allocation_class is not None:
+            self.inner.allocation = self.allocation_class(n, dt, self.inner.allocation_settings)
+        self.lowest = np.ones(n)
+
+    def act(self, obs, targets):
+        out = self.inner.act(obs, targets)
+        if self.inner.allocation is not None:
+            self.lowest = np.minimum(self.lowest, self.inner.allocation.estimate.min(axis=1))
+        return out
+
+
+def fly(variant: str, axis: str, level, tests: int, seed: int) -> tuple[int, float]:
+    """Successes of ``tests`` payload-course flights and the median lowest estimate."""
+    disturbances = dict(PAPER_DISTURBANCES) if level is None else {**PAPER_DISTURBANCES, axis: level}
+    controller = Watched(variant)
+    config = EvaluationConfig(task="payload", disturbances=disturbances, successes=tests, max_tests=tests, seed=seed)
+    rows, _ = fly_batch(controller, config, 0, tests)
+    return sum(bool(r["success"]) for r in rows), float(np.median(controller.lowest))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--tests", type=int, default=200, help="flights per condition (default 200)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the test vehicles (default 0)")
+    args = parser.parse_args()
+    healthy = -1.0
+    for variant in args.variants:
+        for axis, level in CONDITIONS:
+            successes, lowest = fly(variant, axis, level, args.tests, args.seed)
+            where = "paper's pair" if level is None else f"{axis} {level:g}"
+            print(f"{variant:12s} {where:18s} {successes:4d} of {args.tests}  lowest estimate {lowest:.3f}", flush=True)
+            if variant == "shipped" and level is None:
+                healthy = lowest
+    print(f"healthy_lowest_estimate_shipped: {healthy:.3f}")
+
+
+if __name__ == "__main__":
+    main()
