@@ -12,6 +12,11 @@ Variants (``--variants``):
   more than the other for seconds, which says nothing of a motor's efficiency);
 - ``no-yaw-leak``: ``no-yaw`` with the estimates drawn back to 1 at ``LEAK_PER_S`` (a spurious
   estimate fades; a weak motor's is held down by its commands);
+- ``no-yaw-band``: ``no-yaw`` with twice the gain (``BAND_GAIN_PER_S``) and the commands re-scaled
+  by the estimate's deficit less ``BAND``, stretched back to full at the floor of zero, ``1 - max(0,
+  (1 - e) - BAND) / (1 - BAND)`` (a healthy vehicle's small, spurious deficits leave its commands
+  as they are; the estimator integrates on until the commands are even, so a weak motor's estimate
+  goes the band further down, which the doubled gain makes up for);
 - ``mean-then-square``: the shipped rule on the square of the averaged command ``(1 + a)`` rather
   than the average of its square (no bias from a command's variance, which noise raises);
 - ``estimate-only``: the shipped estimates, the commands sent as they are (what the estimate
@@ -29,6 +34,7 @@ not flown).
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import numpy as np
 
@@ -45,6 +51,12 @@ YAW_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])
 """The motors' yaw reactions on the plus frame (SPEC 1: ``b (T1 - T2 + T3 - T4)``)."""
 LEAK_PER_S = 0.05
 """``no-yaw-leak``'s pull of every estimate back to 1 (1/s) [chosen: a fifth of the gain K]."""
+BAND = 0.05
+"""``no-yaw-band``'s dead band on the deficit [chosen: of 0.05, 0.1 and 0.2 (at twice the gain
+0.05 and 0.1) the one that kept most of the weak motor at 0.3]."""
+BAND_GAIN_PER_S = 0.5
+"""``no-yaw-band``'s gain K (1/s) [chosen: twice the module's, so that the estimate travels the band
+as fast; round 19 measured 0.5 alone as good as 0.25 on the weak motor]."""
 
 
 class NoYawAllocation(MotorAllocation):
@@ -62,6 +74,16 @@ class LeakyNoYawAllocation(NoYawAllocation):
     def _normalize(self, e: np.ndarray) -> None:
         e += (LEAK_PER_S * self.dt) * (1.0 - e)
         super()._normalize(e)
+
+
+class BandedNoYawAllocation(NoYawAllocation):
+    """``NoYawAllocation`` at ``BAND_GAIN_PER_S``, the commands re-scaled by the deficit beyond ``BAND``."""
+
+    def __init__(self, n: int, dt: float, settings):
+        super().__init__(n, dt, replace(settings, gain_per_s=BAND_GAIN_PER_S))
+
+    def _applied(self, e: np.ndarray) -> np.ndarray:
+        return 1.0 - np.maximum(0.0, (1.0 - e) - BAND) / (1.0 - BAND)
 
 
 class MeanThenSquareAllocation(MotorAllocation):
@@ -83,7 +105,8 @@ class EstimateOnlyAllocation(MotorAllocation):
 
 
 VARIANTS = {"off": None, "shipped": MotorAllocation, "no-yaw": NoYawAllocation, "no-yaw-leak": LeakyNoYawAllocation,
-            "mean-then-square": MeanThenSquareAllocation, "estimate-only": EstimateOnlyAllocation}
+            "no-yaw-band": BandedNoYawAllocation, "mean-then-square": MeanThenSquareAllocation,
+            "estimate-only": EstimateOnlyAllocation}
 
 
 class Watched:

@@ -156,7 +156,7 @@ class MotorAllocation:
         e = self.estimate
         e *= np.maximum(1.0 - step[:, None] * excess, 0.0)  # at least one factor is >= 1
         self._normalize(e)
-        return np.clip(one_plus / np.sqrt(e) - 1.0, -1.0, 1.0).astype(np.float32)
+        return np.clip(one_plus / np.sqrt(self._applied(e)) - 1.0, -1.0, 1.0).astype(np.float32)
 
     # The steps of :meth:`allocate`, each in the exports' order of operations (a candidate rule,
     # benchmarks/allocation_costs.py, changes one of them).
@@ -174,6 +174,10 @@ class MotorAllocation:
         rates = np.asarray(obs, dtype=np.float64)[:, BODY_RATES]
         p, q, r = rates[:, 0], rates[:, 1], rates[:, 2]
         return ((p * p + q * q) + r * r) <= self.settings.rate_gate * self.settings.rate_gate
+
+    def _applied(self, e: np.ndarray) -> np.ndarray:
+        """The efficiencies the commands are re-scaled by: the estimates themselves."""
+        return e
 
     def _normalize(self, e: np.ndarray) -> None:
         """In place: the strongest motor taken as healthy, no estimate below the floor F."""
