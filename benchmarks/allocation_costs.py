@@ -22,7 +22,9 @@ Variants (``--variants``):
 - ``estimate-only``: the shipped estimates, the commands sent as they are (what the estimate
   alone does to a flight: nothing, if the controller is right).
 
-The candidates are measured here, not shipped: they live in this script.
+The candidates are measured here, not shipped: ``yaw_free`` and ``band`` are options of
+:class:`~quadrl.policy.allocation.AllocationSettings` (off in the shipped file), the leak and the
+other two live in this script.
 
     .venv/bin/python benchmarks/allocation_costs.py [--variants off shipped no-yaw ...] [--tests 200] [--seed 0]
 
@@ -47,8 +49,6 @@ CONDITIONS = (("paper", None), ("latency", 4), ("noise", 0.3), ("rpm_max", 6000.
               ("motor_fault", 0.5), ("motor_fault", 0.3))
 """The course's conditions [chosen: the levels where round 20's stress suite showed the
 allocation's costs (latency, noise, the rpm cap, a heavy payload) and its gains (a weak motor)]."""
-YAW_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])
-"""The motors' yaw reactions on the plus frame (SPEC 1: ``b (T1 - T2 + T3 - T4)``)."""
 LEAK_PER_S = 0.05
 """``no-yaw-leak``'s pull of every estimate back to 1 (1/s) [chosen: a fifth of the gain K]."""
 BAND = 0.05
@@ -60,12 +60,10 @@ as fast; round 19 measured 0.5 alone as good as 0.25 on the weak motor]."""
 
 
 class NoYawAllocation(MotorAllocation):
-    """``MotorAllocation`` with the yaw pattern taken out of the excess."""
+    """``MotorAllocation`` with the yaw pattern taken out of the excess (``yaw_free``)."""
 
-    def _excess(self, one_plus: np.ndarray) -> np.ndarray:
-        excess = super()._excess(one_plus)
-        yaw = ((excess[:, 0] - excess[:, 1]) + (excess[:, 2] - excess[:, 3])) * 0.25
-        return excess - yaw[:, None] * YAW_PATTERN
+    def __init__(self, n: int, dt: float, settings):
+        super().__init__(n, dt, replace(settings, yaw_free=True))
 
 
 class LeakyNoYawAllocation(NoYawAllocation):
@@ -76,14 +74,11 @@ class LeakyNoYawAllocation(NoYawAllocation):
         super()._normalize(e)
 
 
-class BandedNoYawAllocation(NoYawAllocation):
-    """``NoYawAllocation`` at ``BAND_GAIN_PER_S``, the commands re-scaled by the deficit beyond ``BAND``."""
+class BandedNoYawAllocation(MotorAllocation):
+    """``yaw_free`` at ``BAND_GAIN_PER_S``, the commands re-scaled by the deficit beyond ``BAND``."""
 
     def __init__(self, n: int, dt: float, settings):
-        super().__init__(n, dt, replace(settings, gain_per_s=BAND_GAIN_PER_S))
-
-    def _applied(self, e: np.ndarray) -> np.ndarray:
-        return 1.0 - np.maximum(0.0, (1.0 - e) - BAND) / (1.0 - BAND)
+        super().__init__(n, dt, replace(settings, gain_per_s=BAND_GAIN_PER_S, band=BAND, yaw_free=True))
 
 
 class MeanThenSquareAllocation(MotorAllocation):

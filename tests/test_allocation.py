@@ -176,3 +176,18 @@ def test_the_costs_benchmark_flies_its_variants(benchmark_script):
             allocation.allocate(yaw_only, np.zeros((1, 12)))
     assert np.all(no_yaw.efficiency == 1.0)
     assert np.all(shipped.efficiency[0, [1, 3]] == 1.0) and np.all(shipped.efficiency[0, [0, 2]] < 0.9)
+
+
+def test_the_options_are_checked_and_off_by_default():
+    assert AllocationSettings().band == 0.0 and AllocationSettings().yaw_free is False
+    for bad, message in (({"band": 0.5}, r"motor_allocation.band = 0.5 must be a number in \[0, 0.5\)"),
+                         ({"band": -0.1}, r"motor_allocation.band = -0.1 must be a number in \[0, 0.5\)"),
+                         ({"yaw_free": 1}, "motor_allocation.yaw_free = 1 must be true or false")):
+        with pytest.raises(ValueError, match=message):
+            AllocationSettings(**bad)
+    with pytest.raises(ValueError, match="unknown field"):
+        AllocationSettings.from_metadata({"motor_allocation": {"bandwidth": 0.1}})
+    # a band leaves a deficit within it unapplied and stretches the rest back to full at zero
+    banded = MotorAllocation(1, 0.025, AllocationSettings(band=0.1))
+    e = np.array([[1.0, 0.95, 0.9, 0.0]])
+    np.testing.assert_allclose(banded._applied(e), [[1.0, 1.0, 1.0, 0.0]], atol=1e-15)

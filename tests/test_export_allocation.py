@@ -180,3 +180,29 @@ def test_what_cannot_be_exported_gets_one_line(adaptive, tmp_path, capsys):
                  "--no-allocation", "--out", str(out)]) == 0
     assert ALLOCATION_KEY not in onnx_metadata(out)
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("options", [{"yaw_free": True}, {"band": 0.05}, {"yaw_free": True, "band": 0.05, "gain_per_s": 0.5}])
+def test_the_rules_options_export_bit_for_bit(tmp_path, options):
+    """``yaw_free`` and ``band`` (off in the shipped file; benchmarks/allocation_costs.py measures
+    them) step the same in C (the tested flags and -march=native) and ONNX as in Python."""
+    path = tmp_path / "options.safetensors"
+    save_with(shipped_policy_path("fully-learned"), "fully-learned", {"motor_allocation": {**SETTINGS, **options}}, path)
+    settings = AllocationSettings(**{**SETTINGS, **options})
+    flights = record_flights(LearnedController("fully-learned", path), tests=8, task="waypoint", disturbances=WEAK)
+    n = flights.obs.shape[1]
+    source, header = export("fully-learned", "c", tmp_path / "o.c", policy=path)
+    assert ("QUADRL_POLICY_ALLOCATION_BAND" in header.read_text()) == bool(options.get("band"))
+    assert ("yaw pattern" in source.read_text()) == bool(options.get("yaw_free"))
+    for flags in (CFLAGS, (*CFLAGS, "-march=native")):
+        allocated = CPolicy(compile_shared(source, tmp_path / "libo.so", flags))
+        plain = CPolicy(compile_shared(source, tmp_path / "libop.so", (*flags, "-DQUADRL_POLICY_NO_ALLOCATION")))
+        result = lockstep_allocation(settings, flights.obs, DT, *_c_steps(allocated, plain, n))
+        assert result["same"] and result["moved"] >= 0.2, (flags, result)
+    onnx_allocated = export("fully-learned", "onnx", tmp_path / "o.onnx", policy=path)[0]
+    onnx_plain = export("fully-learned", "onnx", tmp_path / "op.onnx", policy=path, allocation=False)[0]
+    result = lockstep_allocation(settings, flights.obs, DT, *_onnx_steps(OnnxController(onnx_allocated),
+                                                                            OnnxController(onnx_plain), n))
+    assert result["same"] and result["moved"] >= 0.2, result
+    constants = json.loads(onnx_metadata(onnx_allocated)[ALLOCATION_KEY])
+    assert constants["band"] == settings.band and constants["yaw_free"] == settings.yaw_free

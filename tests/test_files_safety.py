@@ -396,6 +396,9 @@ def test_reflown_changes_how_a_shipped_policy_flies_not_what_it_is(finished_run,
     flown = LearnedController("fully-learned", target)
     assert flown.allocation_settings == AllocationSettings(floor=0.3) and flown.integral_settings.speed_m_s == 0.2
     assert json.loads(target.with_suffix(".json").read_text())["motor_allocation"] == AllocationSettings(floor=0.3).to_dict()
+    export.reflown("fully-learned", "ship --reflown --allocation-band 0.05 --allocation-yaw-free",
+                   allocation={"band": 0.05, "yaw_free": True})
+    assert LearnedController("fully-learned", target).allocation_settings == AllocationSettings(floor=0.3, band=0.05, yaw_free=True)
     for bad, message in (({"speed_m_s": 0.0}, "position_integral.speed_m_s = 0.0 must be a number in (0, 10]"),
                          ({}, "needs --integral-*, --symmetry or --motor-allocation")):
         kept = target.read_bytes()

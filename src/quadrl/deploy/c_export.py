@@ -545,10 +545,28 @@ def _integral_code(speed_condition: bool = False) -> str:
     ])
 
 
-def _allocation_code() -> str:
+def _allocation_code(settings: AllocationSettings) -> str:
     """The motor allocation [quadrl.policy.allocation.MotorAllocation], in double as numpy
     computes it, on the network's action (after the window took it): the state's ``e`` and ``m``
-    stepped, the action overwritten with the re-scaled commands."""
+    stepped, the action overwritten with the re-scaled commands (with the settings' options where
+    they are on: the yaw pattern out of the excess, the dead band on the applied deficit)."""
+    excess = "held[k] / mean - 1.0"
+    yaw_free = []
+    if settings.yaw_free:
+        excess = "excess[k]"
+        yaw_free = [
+            "    for (k = 0; k < 4; ++k) excess[k] = held[k] / mean - 1.0;",
+            "    yaw = ((excess[0] - excess[1]) + (excess[2] - excess[3])) * 0.25; /* the yaw pattern (+, -, +, -) out */",
+            "    for (k = 0; k < 4; ++k) excess[k] = excess[k] - yaw * (k % 2 == 0 ? 1.0 : -1.0);",
+        ]
+    applied = ["        sent = one_plus[k] / sqrt(e) - 1.0;"]
+    if settings.band:
+        applied = [
+            "        deficit = (1.0 - e) - QUADRL_POLICY_ALLOCATION_BAND; /* the deficit beyond the band, stretched */",
+            "        applied = 1.0 - (deficit < 0.0 ? 0.0 : deficit) / (1.0 - QUADRL_POLICY_ALLOCATION_BAND);",
+            "        sent = one_plus[k] / sqrt(applied) - 1.0;",
+        ]
+    declared = ", ".join(["one_plus[4]", "held[4]", *(["excess[4]", "yaw"] if settings.yaw_free else []), "mean", "step", "top"])
     return "\n".join([
         "/* Motor allocation (quadrl.policy.allocation.MotorAllocation), in double as in Python, one",
         " * rounding per operation in its order: m <- m + min(1, dt / T) ((1 + a)^2 - m), h = m + eps,",
@@ -557,7 +575,7 @@ def _allocation_code() -> str:
         "static void motor_allocation(quadrl_policy_state *s, const float obs[12], float action[4])",
         "{",
         "#ifndef QUADRL_POLICY_NO_ALLOCATION",
-        "    double one_plus[4], held[4], mean, step, top, average = QUADRL_POLICY_DT_S / QUADRL_POLICY_ALLOCATION_AVERAGE_S;",
+        f"    double {declared}, average = QUADRL_POLICY_DT_S / QUADRL_POLICY_ALLOCATION_AVERAGE_S;",
         "    const double p = obs[9], q = obs[10], r = obs[11];",
         "    int k;",
         "    if (average > 1.0) average = 1.0;",
@@ -571,17 +589,18 @@ def _allocation_code() -> str:
         "    mean = ((held[0] + held[1]) + (held[2] + held[3])) * 0.25;",
         "    step = (p * p + q * q) + r * r <= QUADRL_POLICY_ALLOCATION_RATE_GATE * QUADRL_POLICY_ALLOCATION_RATE_GATE",
         "        ? QUADRL_POLICY_ALLOCATION_GAIN * QUADRL_POLICY_DT_S : 0.0;",
+        *yaw_free,
         "    for (k = 0; k < 4; ++k) {",
-        "        double factor = 1.0 - step * (held[k] / mean - 1.0);",
+        f"        double factor = 1.0 - step * ({excess});",
         "        s->motor_efficiency[k] = s->motor_efficiency[k] * (factor < 0.0 ? 0.0 : factor);",
         "    }",
         "    top = s->motor_efficiency[0];",
         "    for (k = 1; k < 4; ++k) if (s->motor_efficiency[k] > top) top = s->motor_efficiency[k];",
         "    for (k = 0; k < 4; ++k) {",
-        "        double e = s->motor_efficiency[k] / top, sent;",
+        f"        double e = s->motor_efficiency[k] / top, sent{', deficit, applied' if settings.band else ''};",
         "        e = e < QUADRL_POLICY_ALLOCATION_FLOOR ? QUADRL_POLICY_ALLOCATION_FLOOR : e;",
         "        s->motor_efficiency[k] = e;",
-        "        sent = one_plus[k] / sqrt(e) - 1.0;",
+        *applied,
         "        action[k] = (float)(sent < -1.0 ? -1.0 : (sent > 1.0 ? 1.0 : sent));",
         "    }",
         "#else /* the network's commands as they are */",
@@ -619,6 +638,10 @@ def _allocation_doc(dt_s: float, settings: AllocationSettings) -> str:
         "others is taken as weaker; its command is raised so that it gives the thrust the network asks for.",
         f"K = {settings.gain_per_s!r} 1/s, T = {settings.average_s!r} s, G = {settings.rate_gate!r} rad/s, "
         f"F = {settings.floor!r}, eps = {COMMAND_EPS!r}, dt = QUADRL_POLICY_DT_S ({dt_s!r} s by default).",
+        *(["yaw_free: the excess h / mean(h) - 1 loses its yaw pattern (+, -, +, -) before e moves."]
+          if settings.yaw_free else []),
+        *([f"band B = {settings.band!r} (QUADRL_POLICY_ALLOCATION_BAND): the commands are re-scaled by",
+           "1 - max(0, (1 - e) - B) / (1 - B) in place of e."] if settings.band else []),
         "In double, one rounding per operation as the Python one (compile in ISO C mode, not -ffast-math).",
         "-DQUADRL_POLICY_NO_ALLOCATION sends the network's commands as they are",
         "(quadrl.controllers.load(NAME, allocation=False)): e and m then stay 1.",
@@ -762,7 +785,9 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            f"#define QUADRL_POLICY_ALLOCATION_AVERAGE_S {c_double(allocation.average_s)} /* T (s) */",
            f"#define QUADRL_POLICY_ALLOCATION_RATE_GATE {c_double(allocation.rate_gate)} /* G (rad/s) */",
            f"#define QUADRL_POLICY_ALLOCATION_FLOOR {c_double(allocation.floor)} /* F */",
-           f"#define QUADRL_POLICY_ALLOCATION_EPS {c_double(COMMAND_EPS)} /* eps */"]
+           f"#define QUADRL_POLICY_ALLOCATION_EPS {c_double(COMMAND_EPS)} /* eps */",
+           *([f"#define QUADRL_POLICY_ALLOCATION_BAND {c_double(allocation.band)} /* the dead band on the deficit */"]
+             if allocation.band else [])]
           if allocation is not None else []),
         "",
         "typedef struct {",
@@ -845,7 +870,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
         "}",
         "",
         *([_integral_code(policy.integral_settings.speed_m_s is not None)] if integral else []),
-        *([_allocation_code()] if allocation is not None else []),
+        *([_allocation_code(allocation)] if allocation is not None else []),
         *([_DT_CODE] if stepped else []),
         _pid_code(policy) if cascade else _motor_code(policy),
     ])

@@ -84,7 +84,7 @@ from quadrl.controllers.base import Targets, check_observations
 from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, allocation_constants, allocation_rule,
                                   integral_constants, integral_rule, symmetry_constants, symmetry_rule, window_constants,
                                   window_rule, window_size)
-from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, AllocationSettings
+from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, YAW_PATTERN, AllocationSettings
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, period_entry
 from quadrl.policy.integral import IntegralSettings
 from quadrl.policy.symmetry import ELEMENTS, mirror_tables
@@ -266,6 +266,30 @@ def _allocation_nodes(helper, numpy_helper, dt_s: float, settings: AllocationSet
     ]
     n = helper.make_node
     a = "allocation."
+    excess, yaw_free = f"{a}excess", []
+    if settings.yaw_free:  # excess - ((x1 - x2) + (x3 - x4)) * 0.25 * (+1, -1, +1, -1)
+        initializers.append(const("allocation.yaw_pattern", YAW_PATTERN))
+        excess = f"{a}excess_yaw_free"
+        yaw_free = [
+            n("Split", [f"{a}excess", f"{a}split4"], [f"{a}x1", f"{a}x2", f"{a}x3", f"{a}x4"], name=f"{a}excess_split", axis=1),
+            n("Sub", [f"{a}x1", f"{a}x2"], [f"{a}x12"], name=f"{a}x12"),
+            n("Sub", [f"{a}x3", f"{a}x4"], [f"{a}x34"], name=f"{a}x34"),
+            n("Add", [f"{a}x12", f"{a}x34"], [f"{a}yaw_sum"], name=f"{a}yaw_sum"),
+            n("Mul", [f"{a}yaw_sum", f"{a}quarter"], [f"{a}yaw"], name=f"{a}yaw"),
+            n("Mul", [f"{a}yaw", f"{a}yaw_pattern"], [f"{a}yaw_part"], name=f"{a}yaw_part"),
+            n("Sub", [f"{a}excess", f"{a}yaw_part"], [excess], name=f"{a}excess_yaw_free"),
+        ]
+    applied, banded = f"{a}e", []
+    if settings.band:  # 1 - max(0, (1 - e) - band) / (1 - band)
+        initializers += [const("allocation.band", settings.band), const("allocation.band_span", 1.0 - settings.band)]
+        applied = f"{a}applied"
+        banded = [
+            n("Sub", [f"{a}one", f"{a}e"], [f"{a}deficit"], name=f"{a}deficit"),
+            n("Sub", [f"{a}deficit", f"{a}band"], [f"{a}deficit_past"], name=f"{a}deficit_past"),
+            n("Max", [f"{a}deficit_past", f"{a}zero"], [f"{a}deficit_kept"], name=f"{a}deficit_kept"),
+            n("Div", [f"{a}deficit_kept", f"{a}band_span"], [f"{a}deficit_applied"], name=f"{a}deficit_applied"),
+            n("Sub", [f"{a}one", f"{a}deficit_applied"], [applied], name=f"{a}applied"),
+        ]
     nodes = [
         n("Cast", [command], [f"{a}a"], name=f"{a}a", to=TensorProto.DOUBLE),  # already in [-1, 1]
         n("Add", [f"{a}a", f"{a}one"], [f"{a}one_plus"], name=f"{a}one_plus"),
@@ -291,7 +315,8 @@ def _allocation_nodes(helper, numpy_helper, dt_s: float, settings: AllocationSet
         n("Where", [f"{a}steady", f"{a}gain_dt", f"{a}zero"], [f"{a}step"], name=f"{a}step"),
         n("Div", [f"{a}held", f"{a}h_mean"], [f"{a}ratio"], name=f"{a}ratio"),
         n("Sub", [f"{a}ratio", f"{a}one"], [f"{a}excess"], name=f"{a}excess"),
-        n("Mul", [f"{a}step", f"{a}excess"], [f"{a}change"], name=f"{a}change"),
+        *yaw_free,
+        n("Mul", [f"{a}step", excess], [f"{a}change"], name=f"{a}change"),
         n("Sub", [f"{a}one", f"{a}change"], [f"{a}factor_raw"], name=f"{a}factor_raw"),
         n("Max", [f"{a}factor_raw", f"{a}zero"], [f"{a}factor"], name=f"{a}factor"),
         n("Mul", [f"{a}e_in", f"{a}factor"], [f"{a}e_stepped"], name=f"{a}e_stepped"),
@@ -299,7 +324,8 @@ def _allocation_nodes(helper, numpy_helper, dt_s: float, settings: AllocationSet
         n("Div", [f"{a}e_stepped", f"{a}e_top"], [f"{a}e_ratio"], name=f"{a}e_ratio"),
         n("Max", [f"{a}e_ratio", f"{a}floor"], [f"{a}e"], name=f"{a}e"),
         n("Concat", [f"{a}e", f"{a}m"], [ALLOCATION_OUTPUT], name=f"{a}out", axis=1),
-        n("Sqrt", [f"{a}e"], [f"{a}root"], name=f"{a}root"),
+        *banded,
+        n("Sqrt", [applied], [f"{a}root"], name=f"{a}root"),
         n("Div", [f"{a}one_plus", f"{a}root"], [f"{a}scaled"], name=f"{a}scaled"),
         n("Sub", [f"{a}scaled", f"{a}one"], [f"{a}sent_raw"], name=f"{a}sent_raw"),
         n("Clip", [f"{a}sent_raw", f"{a}minus_one", f"{a}one"], [f"{a}sent"], name=f"{a}sent"),

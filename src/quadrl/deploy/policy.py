@@ -106,7 +106,19 @@ def allocation_rule(dt_s: float, settings: AllocationSettings) -> str:
             "e <- max(e / max(e), F); the motors are sent float32(clip((1 + a) / sqrt(e) - 1, -1, 1)). "
             f"K = {settings.gain_per_s!r} 1/s, T = {settings.average_s!r} s, G = {settings.rate_gate!r} rad/s, "
             f"F = {settings.floor!r}, eps = {COMMAND_EPS!r}, dt = the control period ({dt_s!r} s) "
-            "(quadrl.policy.allocation.MotorAllocation)")
+            "(quadrl.policy.allocation.MotorAllocation)" + _allocation_options(settings))
+
+
+def _allocation_options(settings: AllocationSettings) -> str:
+    """The options of the allocation's rule that are on, in words (empty for the shipped rule)."""
+    words = ""
+    if settings.yaw_free:
+        words += ("; yaw_free: before e moves, x = h / h_mean - 1 <- x - ((x_1 - x_2) + (x_3 - x_4)) * 0.25 * "
+                  "(1, -1, 1, -1), and e <- e * max(1 - (K * dt) * x, 0)")
+    if settings.band:
+        words += (f"; band B = {settings.band!r}: the motors are sent clip((1 + a) / sqrt(1 - max(0, (1 - e) - B) / "
+                  "(1 - B)) - 1, -1, 1)")
+    return words
 
 
 def allocation_constants(dt_s: float, settings: AllocationSettings) -> dict:

@@ -11,7 +11,7 @@ selection that chose it; ``NAME.metrics.csv`` holds the shipped run's training c
     .venv/bin/python -m quadrl.pipeline.ship NAME --reselect --selection SELECTION_JSON --command "..."
     .venv/bin/python -m quadrl.pipeline.ship NAME --reflown [--integral-* ...] [--symmetry half-turn|half-turn+diagonals]
         [--motor-allocation] [--allocation-gain K] [--allocation-average T] [--allocation-gate G] [--allocation-floor F]
-        --command "..."
+        [--allocation-band B] [--allocation-yaw-free] --command "..."
 
 ``--integral-*`` ship the policy with its own position-integral constants
 (:class:`quadrl.policy.integral.IntegralSettings`, recorded in the policy file's metadata, so
@@ -195,9 +195,12 @@ def main() -> None:
                         help="fly the policy with the motor allocation (quadrl.policy.allocation; its K, T, G, F unless "
                              "--allocation-* give others)")
     for field, key, what in (("gain", "gain_per_s", "K (1/s)"), ("average", "average_s", "T (s)"),
-                             ("gate", "rate_gate", "G (rad/s)"), ("floor", "floor", "F")):
+                             ("gate", "rate_gate", "G (rad/s)"), ("floor", "floor", "F"),
+                             ("band", "band", "dead band on the applied deficit (0: none)")):
         parser.add_argument(f"--allocation-{field}", dest=f"allocation_{key}", type=float, default=None,
                             help=f"the motor allocation's {what} instead of quadrl.policy.allocation's (implies --motor-allocation)")
+    parser.add_argument("--allocation-yaw-free", dest="allocation_yaw_free", action="store_const", const=True, default=None,
+                        help="the motor allocation with the yaw pattern taken out of its excess (implies --motor-allocation)")
     args = parser.parse_args()
     if args.reselect and args.reflown:
         parser.error("--reselect and --reflown are two things: one at a time")
@@ -208,7 +211,8 @@ def main() -> None:
         given = {f"{k}_{unit}": v for k, unit, v in (("radius", "m", args.integral_radius), ("limit", "m", args.integral_limit),
                                                     ("gain", "per_s", args.integral_gain),
                                                     ("speed", "m_s", args.integral_speed)) if v is not None}
-        allocation = {key: getattr(args, f"allocation_{key}") for key in ("gain_per_s", "average_s", "rate_gate", "floor")
+        allocation = {key: getattr(args, f"allocation_{key}")
+                      for key in ("gain_per_s", "average_s", "rate_gate", "floor", "band", "yaw_free")
                       if getattr(args, f"allocation_{key}") is not None}
         allocated = allocation if (allocation or args.motor_allocation) else None
         if (given or args.symmetry or allocated is not None) and args.reselect:

@@ -80,16 +80,40 @@ gain of 10 1/s is faster than the attitude loop it trims; an average over 10 s i
 leg; 100 rad/s is faster than any vehicle here turns]."""
 
 
+BAND_RANGE = (0.0, 0.5)
+"""Allowed dead bands: ``0 <= band < 0.5`` [chosen: a band of half the range would leave a motor at
+half its thrust uncorrected]."""
+YAW_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])
+"""The motors' yaw reactions on the plus frame (SPEC 1: ``b (T1 - T2 + T3 - T4)``)."""
+
+
 @dataclass(frozen=True)
 class AllocationSettings:
-    """The allocation's gain K (1/s), averaging time T (s), rate gate G (rad/s) and floor F."""
+    """The allocation's gain K (1/s), averaging time T (s), rate gate G (rad/s) and floor F; and two
+    options, off by default (the shipped rule), that ``benchmarks/allocation_costs.py`` measures:
+    ``yaw_free`` takes the yaw pattern ``(+, -, +, -)`` out of each step's excess (a yaw manoeuvre
+    asks one pair of motors for more than the other for seconds, which says nothing of a motor's
+    efficiency), and ``band`` re-scales the commands by the estimate's deficit less the band,
+    ``1 - max(0, (1 - e) - band) / (1 - band)`` (a healthy vehicle's small, spurious deficits leave
+    its commands as they are)."""
 
     gain_per_s: float = ALLOCATION_GAIN
     average_s: float = ALLOCATION_AVERAGE_S
     rate_gate: float = ALLOCATION_RATE_GATE
     floor: float = ALLOCATION_FLOOR
+    band: float = 0.0
+    yaw_free: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.yaw_free, (bool, np.bool_)):
+            raise ValueError(f"motor_allocation.yaw_free = {self.yaw_free!r} must be true or false")
+        object.__setattr__(self, "yaw_free", bool(self.yaw_free))
+        lo, hi = BAND_RANGE
+        band = self.band
+        if (isinstance(band, (bool, np.bool_)) or not isinstance(band, (int, float, np.integer, np.floating))
+                or not math.isfinite(band) or not lo <= band < hi):
+            raise ValueError(f"motor_allocation.band = {band!r} must be a number in [{lo:g}, {hi:g})")
+        object.__setattr__(self, "band", float(band))
         for name, (lo, hi) in SETTING_RANGES.items():
             value = getattr(self, name)
             top_open = name == "floor"
@@ -107,7 +131,7 @@ class AllocationSettings:
         """The settings a policy file's metadata records (``motor_allocation``; a field it leaves
         out takes the module's), else None (no allocation); one line naming the file and the field
         for anything else."""
-        return settings_from_metadata(cls, metadata, "motor_allocation", SETTING_RANGES, where)
+        return settings_from_metadata(cls, metadata, "motor_allocation", [*SETTING_RANGES, "band", "yaw_free"], where)
 
 
 class MotorAllocation:
@@ -167,7 +191,11 @@ class MotorAllocation:
         m += min(1.0, self.dt / self.settings.average_s) * (one_plus * one_plus - m)
         held = m + COMMAND_EPS
         mean = ((held[:, 0] + held[:, 1]) + (held[:, 2] + held[:, 3])) * 0.25
-        return held / mean[:, None] - 1.0
+        excess = held / mean[:, None] - 1.0
+        if self.settings.yaw_free:
+            yaw = ((excess[:, 0] - excess[:, 1]) + (excess[:, 2] - excess[:, 3])) * 0.25
+            excess -= yaw[:, None] * YAW_PATTERN
+        return excess
 
     def _steady(self, obs: np.ndarray) -> np.ndarray:
         """``(N,)``: the vehicles whose body rates are within G, ``(p^2 + q^2) + r^2 <= G^2``."""
@@ -176,8 +204,12 @@ class MotorAllocation:
         return ((p * p + q * q) + r * r) <= self.settings.rate_gate * self.settings.rate_gate
 
     def _applied(self, e: np.ndarray) -> np.ndarray:
-        """The efficiencies the commands are re-scaled by: the estimates themselves."""
-        return e
+        """The efficiencies the commands are re-scaled by: the estimates, or with a band their
+        deficit less the band, stretched back to full at zero."""
+        band = self.settings.band
+        if not band:
+            return e
+        return 1.0 - np.maximum(0.0, (1.0 - e) - band) / (1.0 - band)
 
     def _normalize(self, e: np.ndarray) -> None:
         """In place: the strongest motor taken as healthy, no estimate below the floor F."""
