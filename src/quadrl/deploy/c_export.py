@@ -95,7 +95,7 @@ from quadrl.controllers.pid import ALLOCATION, INTEGRAL_LIMIT, MAX_TILT_SETPOINT
 from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SCALE_RAD_S
 from quadrl.deploy.policy import (ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, symmetry_rule, window_rule,
                                   window_size)
-from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, AllocationSettings
+from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, YAW_PATTERN, AllocationSettings
 from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 from quadrl.policy.symmetry import ELEMENTS, mirror_tables
@@ -555,9 +555,10 @@ def _allocation_code(settings: AllocationSettings) -> str:
     if settings.yaw_free:
         excess = "excess[k]"
         yaw_free = [
+            f"    const double yaw_pattern[4] = {{{', '.join(c_double(v) for v in YAW_PATTERN)}}}; /* the motors' yaw reactions */",
             "    for (k = 0; k < 4; ++k) excess[k] = held[k] / mean - 1.0;",
             "    yaw = ((excess[0] - excess[1]) + (excess[2] - excess[3])) * 0.25; /* the yaw pattern (+, -, +, -) out */",
-            "    for (k = 0; k < 4; ++k) excess[k] = excess[k] - yaw * (k % 2 == 0 ? 1.0 : -1.0);",
+            "    for (k = 0; k < 4; ++k) excess[k] = excess[k] - yaw * yaw_pattern[k];",
         ]
     applied = ["        sent = one_plus[k] / sqrt(e) - 1.0;"]
     if settings.band:
@@ -904,6 +905,16 @@ def compile_shared(source: str | Path, library: str | Path, flags: tuple[str, ..
     return library
 
 
+def _bind_state(lib, reader: str, enabled: str) -> bool:
+    """Declare a state block's reader ``quadrl_policy_READER(s, out)`` and its switch
+    ``quadrl_policy_ENABLED_enabled()``; returns whether the build flies it."""
+    read = getattr(lib, f"quadrl_policy_{reader}")
+    read.argtypes, read.restype = [ctypes.c_void_p, ctypes.c_void_p], None
+    switch = getattr(lib, f"quadrl_policy_{enabled}_enabled")
+    switch.argtypes, switch.restype = [], ctypes.c_int
+    return bool(switch())
+
+
 class CPolicy:
     """ctypes binding of a compiled export, one ``quadrl_policy_state`` per vehicle."""
 
@@ -932,21 +943,13 @@ class CPolicy:
             lib.quadrl_policy_dt_s.restype = ctypes.c_double
             self.dt_s = float(lib.quadrl_policy_dt_s())
         if self.carries_integral:
-            lib.quadrl_policy_position_integral.argtypes = [ptr, ptr]
-            lib.quadrl_policy_position_integral.restype = None
-            lib.quadrl_policy_integral_enabled.argtypes = []
-            lib.quadrl_policy_integral_enabled.restype = ctypes.c_int
-            self.has_integral = bool(lib.quadrl_policy_integral_enabled())
+            self.has_integral = _bind_state(lib, "position_integral", "integral")
         self.carries_allocation = hasattr(lib, "quadrl_policy_motor_allocation")
         """The export has the motor allocation's code (it may be built without it)."""
         self.has_allocation = False
         """The build re-scales the commands (not -DQUADRL_POLICY_NO_ALLOCATION)."""
         if self.carries_allocation:
-            lib.quadrl_policy_motor_allocation.argtypes = [ptr, ptr]
-            lib.quadrl_policy_motor_allocation.restype = None
-            lib.quadrl_policy_allocation_enabled.argtypes = []
-            lib.quadrl_policy_allocation_enabled.restype = ctypes.c_int
-            self.has_allocation = bool(lib.quadrl_policy_allocation_enabled())
+            self.has_allocation = _bind_state(lib, "motor_allocation", "allocation")
         self.history: int | None = None
         """The adaptive controller's window (steps), None for the paper's controllers."""
         self.input_size = OBS_SIZE

@@ -72,7 +72,8 @@ ALLOCATION_FLOOR = 0.2
 command a weak motor needs is past any cap the suite flies]."""
 
 STATE_SIZE = 8
-"""Doubles of allocation state per vehicle: ``e`` (4), then ``m`` (4) (:meth:`MotorAllocation.state`)."""
+"""Doubles of allocation state per vehicle: ``e`` (4), then ``m`` (4) (:meth:`MotorAllocation.state`)
+[derived: two per motor]."""
 
 SETTING_RANGES = {"gain_per_s": (0.0, 10.0), "average_s": (0.0, 10.0), "rate_gate": (0.0, 100.0), "floor": (0.0, 1.0)}
 """Allowed values of :class:`AllocationSettings`: each > lo and <= hi, the floor < 1 [chosen: a
@@ -84,7 +85,7 @@ BAND_RANGE = (0.0, 0.5)
 """Allowed dead bands: ``0 <= band < 0.5`` [chosen: a band of half the range would leave a motor at
 half its thrust uncorrected]."""
 YAW_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])
-"""The motors' yaw reactions on the plus frame (SPEC 1: ``b (T1 - T2 + T3 - T4)``)."""
+"""The motors' yaw reactions on the plus frame [derived: SPEC 1's yaw torque ``b (T1 - T2 + T3 - T4)``]."""
 
 
 @dataclass(frozen=True)
