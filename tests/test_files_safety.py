@@ -640,3 +640,25 @@ def test_ship_command_line_errors_are_one_line(tmp_path, monkeypatch, capsys):
         assert code.value.code == 2 and says in err[-1], (argv, err)
         assert sum(not line.startswith("usage") and not line.startswith(" ") for line in err) == 1
     assert shipped.read_bytes() == before
+
+
+def test_the_commit_in_provenance_says_when_the_code_differs_from_it(tmp_path):
+    """Results name the commit that made them; one made by uncommitted changes to tracked files
+    says so (``-dirty``), so no result claims a commit whose code did not make it."""
+    from quadrl.io import git_commit
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                       check=True, capture_output=True)
+
+    assert git_commit(tmp_path) == "unknown"
+    git("init", "-q")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    git("add", "a.py")
+    git("commit", "-q", "-m", "one")
+    head = git_commit(tmp_path)
+    assert len(head) == 40 and not head.endswith("-dirty")
+    (tmp_path / "notes.txt").write_text("untracked files are not code that ran\n")
+    assert git_commit(tmp_path) == head
+    (tmp_path / "a.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == f"{head}-dirty"

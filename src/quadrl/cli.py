@@ -550,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "stress.json (command, commit, ladders, thresholds, wall time, and for each controller beside the paper's "
                                     "three the levels where it parts from them: python -m quadrl.eval.separation) and stress.png.")
     _arg(sr, "--controllers", nargs="+", choices=names.CONTROLLERS, default=None,
-         help="controllers to compare (default: fully-learned cascade fixed pose-pid, and raptor when installed)")
+         help="controllers to compare (default: fully-learned cascade fixed pose-pid adaptive, and raptor when installed)")
     _arg(sr, "--axes", nargs="+", choices=names.STRESS_AXES, default=None, help="axes to stress (default: all nine)")
     _arg(sr, "--levels", action="append", default=[], metavar="AXIS=v1,v2,...",
          help="replace an axis' ladder, repeatable, e.g. latency=0,2,4 (default: the built-in ladders; first = the paper's)")

@@ -179,14 +179,19 @@ def write_npz(path: str | os.PathLike, **arrays) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
-def git_commit() -> str:
-    """The commit of the quadrl checkout this code runs from (provenance of every result file);
-    ``unknown`` outside a git checkout."""
+def git_commit(checkout: Path | None = None) -> str:
+    """The commit of the quadrl checkout this code runs from (or of ``checkout``): provenance of
+    every result file, with ``-dirty`` after it where tracked files differ from that commit (the
+    result then came from code no commit holds); ``unknown`` outside a git checkout."""
+    here = checkout or Path(__file__).resolve().parent
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=here).stdout.strip()
+        changed = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                                 text=True, check=True, cwd=here).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
+    return f"{head}-dirty" if changed else head
 
 
 # ------------------------------------------------------------------------- worker processes

@@ -59,7 +59,7 @@ class Axis:
 AXES: dict[str, Axis] = {
     a.name: a
     for a in (
-        Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5), "fraction of the empty mass",
+        Axis("payload", (0.3, 0.6, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0), "fraction of the empty mass",
              "payload picked up (paper 0.3)", lambda v: {"payload": v}),
         Axis("noise", (0.05, 0.075, 0.1, 0.15, 0.2, 0.3), "std of every observation component",
              "sensor noise (paper 0.05)", lambda v: {"noise": v}),
@@ -73,7 +73,7 @@ AXES: dict[str, Axis] = {
              "Ornstein-Uhlenbeck gusts, tau 1 s, no mean", lambda v: {"wind": {"gust": v}}),
         Axis("motor_fault", (1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.25, 0.2), "efficiency of one motor",
              "one motor weakened from the start, motor drawn per test", lambda v: {"motor_fault": v}, counting=2),
-        Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6000.0, 5500.0), "RPM",
+        Axis("rpm_max", (MAX_RPM, 9000.0, 8000.0, 7000.0, 6000.0, 5500.0, 5000.0), "RPM",
              "motor speed cap (paper model 10646)", lambda v: {"rpm_max": v}),
         Axis("inertia_scale", (1.0, 0.5, 0.2, 0.1, 0.05, 0.02), "factor on every inertia term",
              "inertia scaled toward agile vehicles (paper 1)", lambda v: {"inertia_scale": v}),
@@ -97,7 +97,9 @@ of the feasible tests at 0.3, so the motor-fault ladder goes on to 0.2 (the fixe
 at 0.25 / 0.2: 63 / 35%, of 52 and 23 feasible tests; at 0.15 3 are). With its motor allocation
 (round 20) the adaptive controller holds 48.5% at a payload of 3.5 (33 of 68 feasible tests) and
 49% at 5500 RPM (28 of 57), the best there, so those two ladders end there again: 4.0 (35%) and
-5000 RPM (16%) are gone."""
+5000 RPM (16%) are gone. With the allocation's yaw pattern left out of its excess and a dead band
+on the applied deficit (round 21) it holds 51.5% at 3.5 and 51% at 5500 RPM, so they go on to 4.0
+and 5000 RPM again."""
 
 DEFAULT_TESTS = 200
 """Tests per controller, axis and level [SPEC 10: N tests, default 200]."""
