@@ -1,8 +1,9 @@
 """Score a candidate adaptive policy as docs/adaptive.md's rounds 14-16 score theirs: one table row.
 
 A candidate is a ``policy.safetensors`` of ``quadrl train --controller adaptive`` (or its run
-folder). It is flown as the shipped file flies (the shipped file's position integral and symmetry
-copied onto it, :func:`quadrl.pipeline.ship.save_with`), then
+folder). It is flown as the shipped file flies (the shipped file's position integral, symmetry and motor
+allocation copied onto it, :func:`quadrl.pipeline.ship.save_with`; one trained with an allocation
+in its loop keeps its own), then
 
 * ``quadrl evaluate`` on the paper's course and waypoint task and on ``agile-payload`` and
   ``agile-waypoint``, at each of ``--eval-seeds`` (1 and 2: the seeds rounds choose at);
@@ -45,11 +46,16 @@ teacher's style has cost it (docs/adaptive.md, rounds 14-16)]."""
 
 
 def flown_copy(policy: Path, target: Path) -> Path:
-    """``policy`` with the shipped adaptive file's position integral and symmetry, as ``target``."""
+    """``policy`` with the shipped adaptive file's position integral, symmetry and motor
+    allocation, as ``target`` (a candidate trained with an allocation in its loop keeps its own)."""
     if not target.exists():
         _, shipped = load_policy(shipped_policy_path("adaptive"), "adaptive")
+        _, own = load_policy(policy, "adaptive")
+        flown = {k: shipped[k] for k in ("position_integral", "symmetry", "motor_allocation") if k in shipped}
+        if own.get("motor_allocation") is not None:
+            flown["motor_allocation"] = own["motor_allocation"]
         target.parent.mkdir(parents=True, exist_ok=True)
-        save_with(policy, "adaptive", {k: shipped[k] for k in ("position_integral", "symmetry") if k in shipped}, target)
+        save_with(policy, "adaptive", flown, target)
     return target
 
 

@@ -1057,8 +1057,8 @@ def test_the_auxiliary_head_learns_the_privileged_truth_through_the_actors_hidde
 
 
 def test_the_candidate_scorer_flies_a_run_as_the_shipped_file_and_writes_its_row(tmp_path):
-    """``benchmarks/adaptive_candidate.py``: a candidate gets the shipped file's position integral
-    and symmetry (its tensors its own), and its figures become one row of docs/adaptive.md's tables."""
+    """``benchmarks/adaptive_candidate.py``: a candidate gets the shipped file's position integral,
+    symmetry and motor allocation (its tensors, and an allocation it was trained with, its own), and its figures become one row of docs/adaptive.md's tables."""
     import importlib.util
     from pathlib import Path
 
@@ -1071,12 +1071,18 @@ def test_the_candidate_scorer_flies_a_run_as_the_shipped_file_and_writes_its_row
     spec.loader.exec_module(scorer)
     plain = tmp_path / "run" / "policy.safetensors"
     plain.parent.mkdir()
-    save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": None, "position_integral": None}, plain)
+    save_with(shipped_policy_path("adaptive"), "adaptive", {"symmetry": None, "position_integral": None, "motor_allocation": None}, plain)
     flown = scorer.flown_copy(plain, tmp_path / "score" / "flown.safetensors")
     (mine, meta), (theirs, shipped) = load_policy(flown, "adaptive"), load_policy(shipped_policy_path("adaptive"), "adaptive")
     assert meta["symmetry"] == shipped["symmetry"] == "half-turn+diagonals"
     assert meta["position_integral"] == shipped["position_integral"]
+    assert meta["motor_allocation"] == shipped["motor_allocation"]
     assert all(torch.equal(mine[k], theirs[k]) for k in theirs)
+    looped = tmp_path / "looped" / "policy.safetensors"  # trained with an allocation in its loop: it keeps its own
+    looped.parent.mkdir()
+    save_with(plain, "adaptive", {"motor_allocation": {"gain_per_s": 1.0}}, looped)
+    _, meta = load_policy(scorer.flown_copy(looped, tmp_path / "score-looped" / "flown.safetensors"), "adaptive")
+    assert meta["motor_allocation"] == {"gain_per_s": 1.0} and meta["symmetry"] == "half-turn+diagonals"
 
     run = lambda rate, t, h: {"success_rate": rate, "completion_time_mean": t, "horizontal_error_mean": h, "vertical_error_mean": 0.0}
     figures = {"evaluations": {"course": [run(1.0, 7.583, 0), run(0.98, 7.627, 0)], "waypoint": [run(1, 0, 0.0012), run(1, 0, 0.0009)],
@@ -1087,3 +1093,70 @@ def test_the_candidate_scorer_flies_a_run_as_the_shipped_file_and_writes_its_row
     assert scorer.table_row("filter", figures) == (
         "| filter | 100%, 7.58 s; 98%, 7.63 s | 0.001; 0.001 m | 5.85; 5.91 s | 0.001; 0.002 m | 89 / 73 / 52.5 / 17% | "
         "40.5 / 97 / 94.5 / 34 / 74% | 10 | 0.3; latency 5 |")
+
+
+# ----------------------------------------------------------------------------- the allocation in the loop
+@pytest.mark.parametrize("block, message", [
+    ([0.5], "motor_allocation must be an object"),
+    ({"gain": 0.5}, r"unknown field\(s\) \['gain'\]"),
+    ({"band": 0.7}, r"motor_allocation.band = 0.7 must be a number in \[0, 0.5\)"),
+    ({"floor": 1.0}, r"motor_allocation.floor = 1.0 must be a number in \(0, 1\)"),
+])
+def test_a_bad_training_allocation_is_one_line(block, message):
+    with pytest.raises(ValueError, match=message):
+        AdaptiveConfig(motor_allocation=block)
+
+
+def test_the_allocation_in_the_loop_sends_what_a_flying_allocation_would():
+    """Trained with ``motor_allocation``, the vehicles are sent the actor's actions re-scaled as the
+    flying controller re-scales them (a :class:`MotorAllocation` fed the same actions and the
+    observations they answer, reset where an episode restarts), and the actor's window holds its
+    own actions: the same environment without the allocation, sent those commands, flies bit for bit alike."""
+    from quadrl.policy.allocation import AllocationSettings, MotorAllocation
+
+    settings = {"gain_per_s": 2.0, "band": 0.05, "yaw_free": True}
+    faulty = replace(SHORT, ranges={"motor_fault": Range(0.3, 0.6, 1.0)})
+    looped, plain = AdaptiveTrainingEnv(6, replace(faulty, motor_allocation=settings)), AdaptiveTrainingEnv(6, faulty)
+    by_hand = [MotorAllocation(env.num_envs, env.core.dt, AllocationSettings(**settings)) for env, _ in plain.parts]
+    rows_l, _ = looped.reset(seed=3)
+    rows_p, _ = plain.reset(seed=3)
+    rng = np.random.default_rng(0)
+    moved = restarted_any = False
+    for _ in range(300):
+        actions = np.clip(rng.normal(0.0, 0.05, (6, 4)) + np.array([0.3, 0.0, 0.0, 0.0]), -1, 1)
+        sent, start = [], 0
+        for (env, _), alloc, seen in zip(plain.parts, by_hand, plain._last_obs):
+            a = actions[start:start + env.num_envs]
+            start += env.num_envs
+            restarting = np.flatnonzero(env._needs_reset)
+            sent.append(alloc.allocate(a, seen))
+            if restarting.size:
+                alloc.reset(restarting)
+                restarted_any = True
+        rows_l, reward_l, term_l, trunc_l, _ = looped.step(actions)
+        rows_p, reward_p, term_p, trunc_p, _ = plain.step(np.concatenate(sent))
+        moved |= bool((np.concatenate([a.estimate for a in by_hand]) < 0.9).any())
+        np.testing.assert_array_equal(reward_l, reward_p)
+        np.testing.assert_array_equal(term_l | trunc_l, term_p | trunc_p)
+        # the windows differ only in the action each holds: the actor's own there, what was sent here
+        actions_at = slice(12 + 12 * SHORT.history, 12 + 16 * SHORT.history)
+        np.testing.assert_array_equal(rows_l[:, : actions_at.start], rows_p[:, : actions_at.start])
+        np.testing.assert_array_equal(rows_l[:, actions_at.stop :], rows_p[:, actions_at.stop :])
+    for mine, theirs in zip(looped.allocations, by_hand):
+        np.testing.assert_array_equal(mine.state(), theirs.state())
+    assert moved and restarted_any
+    newest_action = slice(12 + 12 * SHORT.history, 16 + 12 * SHORT.history)
+    running = ~(term_l | trunc_l)
+    np.testing.assert_array_equal(rows_l[running, newest_action], actions.astype(np.float32)[running])
+    assert not np.array_equal(rows_l[running, newest_action], rows_p[running, newest_action])
+
+
+def test_a_policy_trained_with_the_allocation_flies_with_it(tmp_path):
+    config = TrainConfig("adaptive", replace(TINY, episodes=2), seed=1, test_every=2, checkpoint_every=2,
+                         adaptive=replace(SHORT, motor_allocation={"band": 0.05}))
+    train(config, tmp_path / "run", progress=False)
+    from quadrl import controllers
+
+    c = controllers.load("adaptive", policy=tmp_path / "run" / "policy.safetensors")
+    assert c.allocation_settings is not None and c.allocation_settings.band == 0.05
+    assert c.allocation_settings.gain_per_s == 0.25  # the fields not given are the module's

@@ -20,6 +20,7 @@ from quadrl.envs.core import CoreConfig, Failure
 from quadrl.envs.gym_envs import QuadrotorVectorEnv
 from quadrl.envs.tasks import near_target_rate_rms, steady_at_target
 from quadrl.envs.training_course import TrainingCourseTask
+from quadrl.policy.allocation import AllocationSettings, MotorAllocation
 from quadrl.policy.history import check_history, input_width, period_entry
 from quadrl.policy.symmetry import ACTION_SOURCE, mirror_table, symmetry_from_metadata
 from quadrl.sim.vehicle import GRAVITY, MAX_RPM, hover_motors
@@ -246,6 +247,14 @@ class AdaptiveConfig:
     trained]: no head. Round 16 measured 1, 3 and 10 with round 15's filtered teacher: at 1, paired with
     the teacher alone at three training seeds, it moved latency 4 by +10, +8.5 and -2 points and the
     criterion not at all (docs/adaptive.md)."""
+    motor_allocation: dict | None = None
+    """Train with the motor allocation in the policy's loop (:mod:`quadrl.policy.allocation`, the
+    fields of its :class:`~quadrl.policy.allocation.AllocationSettings`; ``{}``: the module's):
+    the commands the motors are sent are the actor's re-scaled by the allocation's estimates, in
+    training as in flight, and the finished policy file asks to be flown with it. The actor's
+    window and the replay buffer hold the actor's own actions, as the flying controller's window
+    does, so the allocation is part of the vehicle the actor learns to fly. None [chosen: as every
+    run before round 21 was trained; the allocation was added in flight only]."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -274,6 +283,8 @@ class AdaptiveConfig:
         for name in ("integral", "balanced_lift", "hover_lift", "mirror", "teacher_filter"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
+        if self.motor_allocation is not None:
+            self.allocation_settings()  # refuses a bad block in one line
         if self.balanced_lift and self.hover_lift:
             raise ValueError("adaptive config: balanced_lift and hover_lift are two rules for the same lift check; set one")
         ranges = _checked_ranges("ranges", self.ranges)
@@ -282,6 +293,13 @@ class AdaptiveConfig:
             raise ValueError("adaptive config: agile_ranges['inertia_scale_paper'] is the paper family's; "
                              "the agile family's inertia is agile_ranges['inertia_scale_agile']")
         object.__setattr__(self, "agile_ranges", _checked_ranges("agile_ranges", self.agile_ranges))
+
+    def allocation_settings(self) -> AllocationSettings | None:
+        """The motor allocation trained with (:attr:`motor_allocation`), else None."""
+        from quadrl.policy.flight_settings import settings_from_metadata
+
+        return settings_from_metadata(AllocationSettings, {"motor_allocation": self.motor_allocation}, "motor_allocation",
+                                      [f.name for f in fields(AllocationSettings)], "adaptive config")
 
     def family_ranges(self, family: str) -> dict[str, Range]:
         """The ranges ``family`` (``"paper"`` or ``"agile"``) draws from: :attr:`ranges`, with
@@ -559,6 +577,10 @@ class AdaptiveTrainingEnv:
         """What each family's actors read last (the observation, shifted by the integral where on)."""
         self.integrals = [PositionIntegral(env.num_envs, env.core.dt) if config.integral else None for env, _ in self.parts]
         """Each family's position integral (``config.integral``), else None."""
+        settings = config.allocation_settings()
+        self.allocations = [None if settings is None else MotorAllocation(env.num_envs, env.core.dt, settings)
+                            for env, _ in self.parts]
+        """Each family's motor allocation (``config.motor_allocation``), else None."""
 
     def _seen(self, k: int, obs: np.ndarray, restarted=None) -> np.ndarray:
         """What family ``k``'s actors read of ``obs``: the observation, or with the integral on, the
@@ -590,6 +612,8 @@ class AdaptiveTrainingEnv:
             obs, _ = env.reset(seed=part_seed)
             seen = self._seen(k, obs)
             window.reset(np.arange(env.num_envs), seen)
+            if self.allocations[k] is not None:
+                self.allocations[k].reset()
             self._last_obs[k] = seen
             rows.append(window.inputs(seen))
         self.privileged = np.concatenate([privileged_features(env.core) for env, _ in self.parts])
@@ -603,7 +627,12 @@ class AdaptiveTrainingEnv:
             a = actions[start : start + env.num_envs]
             start += env.num_envs
             restarting = np.flatnonzero(env._needs_reset)
-            obs, reward, term, trunc, _ = env.step(a)
+            allocation = self.allocations[k]
+            # The allocation reads the observation the actor answered (its body rates), as in flight.
+            sent = a if allocation is None else allocation.allocate(a, self._last_obs[k])
+            obs, reward, term, trunc, _ = env.step(sent)
+            if allocation is not None and restarting.size:
+                allocation.reset(restarting)  # they were reset, not stepped: their next flight starts healthy
             seen = self._seen(k, obs, restarting)
             window.push(self._last_obs[k], a)
             if restarting.size:

@@ -409,6 +409,9 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             **({"history": config.adaptive.history, "adaptive": config.adaptive.to_dict()} if config.adaptive is not None else {}),
             # trained averaged, so flown averaged
             **({"symmetry": config.adaptive.symmetry} if config.adaptive is not None and config.adaptive.symmetry else {}),
+            # trained with the allocation in its loop, so flown with it
+            **({"motor_allocation": config.adaptive.allocation_settings().to_dict()}
+               if config.adaptive is not None and config.adaptive.motor_allocation is not None else {}),
             **({"warm_start": state.warm_start} if state.warm_start is not None else {}),
             **({"teacher": state.teacher} if state.teacher is not None else {})})
     return state
