@@ -8,7 +8,9 @@ calls, each timed alone, of
 - ``controller``: ``LearnedController.act`` as quadrl flies it (checks, position integral,
   the adaptive window, the 128-row inference block that makes results batch-independent);
 - ``network``: the actor's deterministic forward pass on one row (``torch.no_grad``), with the
-  input built as the controller builds it.
+  input built as the controller builds it;
+- ``allocation``, where the policy file flies the motor allocation: ``MotorAllocation.allocate``
+  alone (numpy on four numbers).
 
     .venv/bin/python benchmarks/policy_step_cost.py [--calls 5000] [--controllers fully-learned adaptive]
         [--adaptive-policy PATH]   (another adaptive policy file than the shipped one)
@@ -58,7 +60,12 @@ def main() -> None:
         with torch.no_grad():
             network_us = median_us(lambda: c.actor.deterministic(row), args.calls)
         width = row.shape[1]
-        print(f"{name:14s} input {width:3d}  controller {controller_us:7.1f} us/step  network {network_us:6.1f} us/step")
+        allocated = ""
+        if getattr(c, "allocation", None) is not None:  # the file flies the motor allocation: what it adds alone
+            action = np.zeros((1, 4), np.float32)
+            allocation_us = median_us(lambda: c.allocation.allocate(action, obs[next(k) % args.calls][None]), args.calls)
+            allocated = f"  allocation {allocation_us:5.1f} us/step"
+        print(f"{name:14s} input {width:3d}  controller {controller_us:7.1f} us/step  network {network_us:6.1f} us/step{allocated}")
         result[name] = network_us
     if "adaptive" in result:
         print(f"adaptive_network_us_per_step: {result['adaptive']:.1f}")

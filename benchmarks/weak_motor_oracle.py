@@ -10,11 +10,16 @@ delay, one motor drawn per test, 200 tests at ``--seed``) and prints, per effici
 over the feasible tests (a hover with four motors at the weak one's thrust, as the suite counts).
 
     .venv/bin/python benchmarks/weak_motor_oracle.py [--controllers adaptive fully-learned]
-        [--policy FILE] [--efficiencies 0.6 0.5 0.4 0.3] [--seed 0] [--tests 200]
+        [--policy FILE] [--efficiencies 0.6 0.5 0.4 0.3] [--seed 0] [--tests 200] [--losses]
 
 Three rows per controller: its network's commands as they are, re-scaled by the truth (the
 oracle), and as its policy file flies (with the file's ``motor_allocation``, where it has one:
 the same as the first row otherwise).
+
+``--losses`` prints instead, for one controller whose file flies an allocation and each efficiency,
+the feasible tests the oracle flies and the file loses: how the flight ended, when, and the
+weak motor's estimate at 0.5, 1, 2 and 4 s (the last it flew with, where the flight ended before; round 21: most are lost in the first 2.5 s with the
+estimate still at 0.5-0.7).
 """
 
 from __future__ import annotations
@@ -73,6 +78,48 @@ def success_over_feasible(name: str, policy: str | None, efficiency: float, seed
     return int(success[ok].sum()), int(ok.sum())
 
 
+ESTIMATE_TIMES_S = (0.5, 1.0, 2.0, 4.0)
+"""When ``--losses`` reads the weak motor's estimate [chosen: the first seconds, where round 21 found the losses]."""
+
+
+def losses(name: str, policy: str | None, efficiency: float, seed: int, tests: int) -> list[dict]:
+    """The feasible tests the oracle flies and the policy file (with its allocation) loses: test
+    number, failure, duration (s), and the weak motor's estimate at :data:`ESTIMATE_TIMES_S`."""
+    flights = {}
+    for mode in ("file", "oracle"):
+        controller = controllers.load(name, **({} if policy is None else {"policy": policy}),
+                                      **({} if mode == "file" else {"allocation": False}))
+        if mode == "file" and getattr(controller, "allocation_settings", None) is None:
+            raise ValueError(f"--losses: the {name!r} file flies no motor allocation, so it has no estimate to follow")
+        flown = OracleAllocation(controller) if mode == "oracle" else controller
+        config = EvaluationConfig(task="payload", disturbances={**PAPER_DISTURBANCES, "motor_fault": efficiency}, seed=seed)
+        seen = {"estimates": []}
+
+        def on_step(core, ended, mode=mode, controller=controller, flown=flown, seen=seen):
+            if "feasible" not in seen:
+                seen["feasible"] = core.feasible().copy()
+                seen["motor"] = np.asarray(core.effects["motor_fault"].motor).copy()
+                seen["dt"] = core.dt
+                if mode == "oracle":
+                    flown.core = core
+            elif mode == "file":
+                e = controller.allocation.estimate
+                seen["estimates"].append(e[np.arange(len(e)), seen["motor"]].copy())
+
+        rows, _ = fly_batch(flown, config, 0, tests, on_step)
+        flights[mode] = (rows, seen)
+    (file_rows, seen), (oracle_rows, _) = flights["file"], flights["oracle"]
+    estimates, dt = np.array(seen["estimates"]), seen["dt"]
+    out = []
+    for i in np.flatnonzero(seen["feasible"]):
+        if oracle_rows[i]["success"] and not file_rows[i]["success"]:
+            last = min(int(round(file_rows[i]["duration"] / dt)), len(estimates)) - 1  # past its end: the last value it flew with
+            at = {t: float(estimates[max(min(int(round(t / dt)) - 1, last), 0), i]) for t in ESTIMATE_TIMES_S}
+            out.append({"test": int(i), "failure": file_rows[i]["failure"], "duration_s": float(file_rows[i]["duration"]),
+                        "estimate": at})
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--controllers", nargs="+", default=["adaptive", "fully-learned"])
@@ -80,6 +127,8 @@ def main() -> None:
     parser.add_argument("--efficiencies", nargs="+", type=float, default=[0.6, 0.5, 0.4, 0.3])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tests", type=int, default=200)
+    parser.add_argument("--losses", action="store_true",
+                        help="the tests the oracle flies and the file loses, when, and the weak motor's estimate then")
     args = parser.parse_args()
     for f in args.efficiencies:
         if not 0.0 < f <= 1.0:
@@ -88,6 +137,16 @@ def main() -> None:
         parser.error(f"--tests {args.tests!r} must be at least 1")
     if args.policy is not None and len(args.controllers) != 1:
         parser.error("--policy is for one controller: name it alone with --controllers")
+    if args.losses:
+        if len(args.controllers) != 1:
+            parser.error("--losses follows one controller's estimate: name it alone with --controllers")
+        for f in args.efficiencies:
+            lost = losses(args.controllers[0], args.policy, f, args.seed, args.tests)
+            print(f"efficiency {f:g}: {len(lost)} feasible tests the oracle flies and the file loses")
+            for row in lost:
+                shown = "  ".join(f"{t:g} s: {e:.2f}" for t, e in row["estimate"].items())
+                print(f"  test {row['test']:4d}  {row['failure'] or 'lost':14s} at {row['duration_s']:5.2f} s   estimate {shown}")
+        return
     print("controller      flown     " + "  ".join(f"{f:>14g}" for f in args.efficiencies))
     for name in args.controllers:
         for mode in ("network", "oracle", "file"):

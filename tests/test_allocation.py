@@ -98,7 +98,8 @@ def test_a_policy_file_asks_for_it_and_the_controller_flies_it(tmp_path):
     flown = controllers.load("adaptive", policy=path)
     plain = controllers.load("adaptive", policy=path, allocation=False)
     assert flown.allocation_settings == AllocationSettings(gain_per_s=0.5, floor=0.3) and plain.allocation_settings is None
-    assert controllers.load("adaptive").allocation_settings == AllocationSettings()  # the shipped file flies the module's
+    # the shipped file flies round 21's rule: the module's T, G and F, with K 0.5, the band and the yaw pattern out
+    assert controllers.load("adaptive").allocation_settings == AllocationSettings(gain_per_s=0.5, band=0.05, yaw_free=True)
     rng = np.random.default_rng(0)
     obs = rng.normal(0.0, 0.1, (2, 12))
     targets = Targets(np.zeros((2, 3)), np.zeros(2), np.ones(2, bool))
@@ -166,16 +167,18 @@ def test_the_costs_benchmark_flies_its_variants(benchmark_script):
     costs = benchmark_script("allocation_costs")
     off = costs.fly("off", "motor_fault", 0.3, 16, 0)
     assert off[1] == 1.0
-    for variant in ("shipped", "no-yaw", "no-yaw-leak"):
+    for variant in ("shipped", "round-20", "no-yaw", "no-yaw-leak", "no-yaw-band"):
         successes, lowest = costs.fly(variant, "motor_fault", 0.3, 16, 0)
         assert lowest < 0.8 and successes > off[0], (variant, successes, lowest, off)
     yaw_only = np.array([[0.2, -0.2, 0.2, -0.2]])
-    shipped, no_yaw = (cls(1, 0.025, AllocationSettings()) for cls in (MotorAllocation, costs.NoYawAllocation))
+    # every variant starts from round 20's rule, whatever the file asks
+    round_20, no_yaw = (cls(1, 0.025, AllocationSettings(band=0.1)) for cls in (costs.Round20Allocation, costs.NoYawAllocation))
+    assert round_20.settings == AllocationSettings() and no_yaw.settings == AllocationSettings(yaw_free=True)
     for _ in range(200):
-        for allocation in (shipped, no_yaw):
+        for allocation in (round_20, no_yaw):
             allocation.allocate(yaw_only, np.zeros((1, 12)))
     assert np.all(no_yaw.efficiency == 1.0)
-    assert np.all(shipped.efficiency[0, [1, 3]] == 1.0) and np.all(shipped.efficiency[0, [0, 2]] < 0.9)
+    assert np.all(round_20.efficiency[0, [1, 3]] == 1.0) and np.all(round_20.efficiency[0, [0, 2]] < 0.9)
 
 
 def test_the_options_are_checked_and_off_by_default():
@@ -191,3 +194,18 @@ def test_the_options_are_checked_and_off_by_default():
     banded = MotorAllocation(1, 0.025, AllocationSettings(band=0.1))
     e = np.array([[1.0, 0.95, 0.9, 0.0]])
     np.testing.assert_allclose(banded._applied(e), [[1.0, 1.0, 1.0, 0.0]], atol=1e-15)
+
+
+def test_the_oracle_benchmark_lists_the_tests_the_estimate_loses(benchmark_script):
+    """``weak_motor_oracle.py --losses``: every test it lists is feasible, flown by the oracle and
+    lost by the file, with the estimate read where the flight still ran; a file without an
+    allocation is refused."""
+    oracle = benchmark_script("weak_motor_oracle")
+    lost = oracle.losses("adaptive", None, 0.3, 0, 24)
+    assert lost, "with one motor at 0.3 the oracle flies tests the estimate loses"
+    for row in lost:
+        assert row["failure"] and 0 < row["duration_s"] < 40
+        assert all(0.2 <= e <= 1.0 for e in row["estimate"].values())
+        assert row["estimate"][4.0] <= row["estimate"][0.5] or row["duration_s"] < 4.0
+    with pytest.raises(ValueError, match="flies no motor allocation"):
+        oracle.losses("fully-learned", None, 0.3, 0, 4)

@@ -110,7 +110,7 @@ def allocation_rule(dt_s: float, settings: AllocationSettings) -> str:
 
 
 def _allocation_options(settings: AllocationSettings) -> str:
-    """The options of the allocation's rule that are on, in words (empty for the shipped rule)."""
+    """The options of the allocation's rule that are on, in words (empty for the rule without options, round 20's)."""
     words = ""
     if settings.yaw_free:
         words += ("; yaw_free: before e moves, x = h / h_mean - 1 <- x - ((x_1 - x_2) + (x_3 - x_4)) * 0.25 * "

@@ -91,10 +91,10 @@ YAW_PATTERN = np.array([1.0, -1.0, 1.0, -1.0])
 @dataclass(frozen=True)
 class AllocationSettings:
     """The allocation's gain K (1/s), averaging time T (s), rate gate G (rad/s) and floor F; and two
-    options, off by default (the shipped rule), that ``benchmarks/allocation_costs.py`` measures:
-    ``yaw_free`` takes the yaw pattern ``(+, -, +, -)`` out of each step's excess (a yaw manoeuvre
-    asks one pair of motors for more than the other for seconds, which says nothing of a motor's
-    efficiency), and ``band`` re-scales the commands by the estimate's deficit less the band,
+    options, off by default (round 20's rule; the shipped adaptive file flies both since round 21,
+    with K 0.5), that ``benchmarks/allocation_costs.py`` measures: ``yaw_free`` takes the yaw
+    pattern ``(+, -, +, -)`` out of each step's excess (a yaw manoeuvre asks one pair of motors for
+    more than the other for seconds, which says nothing of a motor's efficiency), and ``band`` re-scales the commands by the estimate's deficit less the band,
     ``1 - max(0, (1 - e) - band) / (1 - band)`` (a healthy vehicle's small, spurious deficits leave
     its commands as they are)."""
 
