@@ -10,7 +10,7 @@ delay, one motor drawn per test, 200 tests at ``--seed``) and prints, per effici
 over the feasible tests (a hover with four motors at the weak one's thrust, as the suite counts).
 
     .venv/bin/python benchmarks/weak_motor_oracle.py [--controllers adaptive fully-learned]
-        [--policy FILE] [--efficiencies 0.6 0.5 0.4 0.3] [--seed 0] [--tests 200] [--losses]
+        [--policy FILE] [--efficiencies 0.6 0.5 0.4 0.3] [--seed 0] [--tests 200] [--losses | --trace TEST]
 
 Three rows per controller: its network's commands as they are, re-scaled by the truth (the
 oracle), and as its policy file flies (with the file's ``motor_allocation``, where it has one:
@@ -19,7 +19,8 @@ the same as the first row otherwise).
 ``--losses`` prints instead, for one controller whose file flies an allocation and each efficiency,
 the feasible tests the oracle flies and the file loses: how the flight ended, when, and the
 weak motor's estimate at 0.5, 1, 2 and 4 s (the last it flew with, where the flight ended before; round 21: most are lost in the first 2.5 s with the
-estimate still at 0.5-0.7).
+estimate still at 0.5-0.7); ``--trace TEST`` one such test's first 2.5 s, flown by the file
+and by the oracle, every 0.1 s: the commands sent, the weak motor's estimate, the distance to the target.
 """
 
 from __future__ import annotations
@@ -120,6 +121,61 @@ def losses(name: str, policy: str | None, efficiency: float, seed: int, tests: i
     return out
 
 
+TRACE_EVERY_S = 0.1
+"""How often ``--trace`` prints a flight's state [chosen: four steps at 40 Hz]."""
+
+
+class Recorded:
+    """``controller`` keeping what it sent at each step."""
+
+    def __init__(self, controller):
+        self.inner, self.sent = controller, []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def reset(self, n: int, dt: float) -> None:
+        self.inner.reset(n, dt)
+
+    def act(self, obs, targets):
+        out = np.asarray(self.inner.act(obs, targets), dtype=np.float64)
+        self.sent.append(out.copy())
+        return out
+
+
+def trace(name: str, policy: str | None, efficiency: float, seed: int, test: int, seconds: float = 2.5) -> list[dict]:
+    """One weak-motor test flown by the file and by the oracle, every :data:`TRACE_EVERY_S` of its
+    first ``seconds``: the four motor commands sent, the weak motor, its estimate (the file's) and
+    the distance to the target (m)."""
+    out = []
+    for mode in ("file", "oracle"):
+        controller = controllers.load(name, **({} if policy is None else {"policy": policy}),
+                                      **({} if mode == "file" else {"allocation": False}))
+        inner = OracleAllocation(controller) if mode == "oracle" else controller
+        flown = Recorded(inner)
+        config = EvaluationConfig(task="payload", disturbances={**PAPER_DISTURBANCES, "motor_fault": efficiency}, seed=seed)
+        steps = []
+
+        def on_step(core, ended, mode=mode, controller=controller, inner=inner, steps=steps):
+            if not steps and mode == "oracle":
+                inner.core = core
+            weak = int(np.asarray(core.effects["motor_fault"].motor)[0])
+            estimate = float(controller.allocation.estimate[0, weak]) if getattr(controller, "allocation", None) is not None else 1.0
+            steps.append({"t": core.steps[0] * core.dt, "weak": weak, "estimate": estimate,
+                          "error_m": float(core.measurement.error_norm[0]), "running": not bool(ended[0])})
+
+        rows, _ = fly_batch(flown, config, 0, 1, on_step, tests=[test])
+        every = max(1, int(round(TRACE_EVERY_S / (steps[1]["t"] - steps[0]["t"])))) if len(steps) > 1 else 1
+        for k in range(1, len(steps), every):  # step k follows the k-th command
+            if steps[k]["t"] > seconds + 1e-9 or k > len(flown.sent):
+                break
+            out.append({"mode": mode, **steps[k], "sent": flown.sent[k - 1][0].tolist(), "success": bool(rows[0]["success"]),
+                        "failure": rows[0]["failure"]})
+            if not steps[k]["running"]:
+                break
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--controllers", nargs="+", default=["adaptive", "fully-learned"])
@@ -127,6 +183,8 @@ def main() -> None:
     parser.add_argument("--efficiencies", nargs="+", type=float, default=[0.6, 0.5, 0.4, 0.3])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tests", type=int, default=200)
+    parser.add_argument("--trace", type=int, default=None, metavar="TEST",
+                        help="one test's first 2.5 s, flown by the file and the oracle: commands sent, estimate, error")
     parser.add_argument("--losses", action="store_true",
                         help="the tests the oracle flies and the file loses, when, and the weak motor's estimate then")
     args = parser.parse_args()
@@ -137,6 +195,14 @@ def main() -> None:
         parser.error(f"--tests {args.tests!r} must be at least 1")
     if args.policy is not None and len(args.controllers) != 1:
         parser.error("--policy is for one controller: name it alone with --controllers")
+    if args.trace is not None:
+        if len(args.controllers) != 1 or len(args.efficiencies) != 1:
+            parser.error("--trace follows one test: name one controller and one efficiency")
+        for row in trace(args.controllers[0], args.policy, args.efficiencies[0], args.seed, args.trace):
+            sent = " ".join(f"{v:+.2f}" for v in row["sent"])
+            print(f"{row['mode']:6s} t {row['t']:4.2f} s  sent {sent}  weak motor {row['weak'] + 1} estimate {row['estimate']:.2f}"
+                  f"  error {row['error_m']:.2f} m" + ("" if row["running"] else f"  ended: {row['failure'] or 'success'}"))
+        return
     if args.losses:
         if len(args.controllers) != 1:
             parser.error("--losses follows one controller's estimate: name it alone with --controllers")

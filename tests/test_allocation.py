@@ -209,3 +209,17 @@ def test_the_oracle_benchmark_lists_the_tests_the_estimate_loses(benchmark_scrip
         assert row["estimate"][4.0] <= row["estimate"][0.5] or row["duration_s"] < 4.0
     with pytest.raises(ValueError, match="flies no motor allocation"):
         oracle.losses("fully-learned", None, 0.3, 0, 4)
+
+
+def test_the_oracle_benchmark_traces_one_test_in_both_flights(benchmark_script):
+    """``weak_motor_oracle.py --trace TEST``: both flights' first seconds, the commands sent in
+    [-1, 1], the oracle's estimate untouched (it reads the truth) and the file's falling."""
+    rows = benchmark_script("weak_motor_oracle").trace("adaptive", None, 0.3, 0, 24, seconds=1.0)
+    by_mode = {m: [r for r in rows if r["mode"] == m] for m in ("file", "oracle")}
+    for mode, flight in by_mode.items():
+        times = [r["t"] for r in flight]
+        assert len(flight) >= 5 and times == sorted(times) and times[-1] <= 1.0 + 1e-9, mode
+        assert all(len(r["sent"]) == 4 and all(-1.0 <= v <= 1.0 for v in r["sent"]) for r in flight)
+        assert len({r["weak"] for r in flight}) == 1
+    assert all(r["estimate"] == 1.0 for r in by_mode["oracle"])
+    assert by_mode["file"][-1]["estimate"] < 0.7 < by_mode["file"][0]["estimate"]
