@@ -54,7 +54,7 @@ import numpy as np
 from quadrl.controllers.learned import LearnedController
 from quadrl.envs.effects import PAPER_DISTURBANCES
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
-from quadrl.policy.allocation import COMMAND_EPS, YAW_PATTERN, AllocationSettings, MotorAllocation
+from quadrl.policy.allocation import COMMAND_EPS, AllocationSettings, MotorAllocation
 
 CONDITIONS = (("paper", None), ("latency", 4), ("noise", 0.3), ("rpm_max", 6000.0), ("payload", 3.0),
               ("motor_fault", 0.5), ("motor_fault", 0.3))
@@ -151,18 +151,13 @@ class SentBalanceAllocation(MotorAllocation):
     """Efficiencies relaxed toward the balance of the commands sent (``sent-balance``)."""
 
     def __init__(self, n: int, dt: float, settings):
-        super().__init__(n, dt, replace(settings, gain_per_s=SENT_GAIN_PER_S, average_s=SENT_AVERAGE_S))
+        super().__init__(n, dt, replace(settings, gain_per_s=SENT_GAIN_PER_S, average_s=SENT_AVERAGE_S, yaw_free=True))
 
     def allocate(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
         one_plus = 1.0 + np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         e = self.estimate
         sent = np.clip(one_plus / np.sqrt(self._applied(e)), 0.0, 2.0)
-        m = self.mean_command
-        m += min(1.0, self.dt / self.settings.average_s) * (sent * sent - m)
-        held = m + COMMAND_EPS
-        excess = held / held.mean(axis=1, keepdims=True) - 1.0
-        yaw = ((excess[:, 0] - excess[:, 1]) + (excess[:, 2] - excess[:, 3])) * 0.25
-        balance = 1.0 / np.maximum(1.0 + (excess - yaw[:, None] * YAW_PATTERN), 1e-6)
+        balance = 1.0 / np.maximum(1.0 + self._excess(sent), 1e-6)  # the sent commands' excess, the yaw pattern out
         balance /= balance.max(axis=1, keepdims=True)
         step = np.where(self._steady(obs), min(1.0, self.settings.gain_per_s * self.dt), 0.0)
         e += step[:, None] * (balance - e)

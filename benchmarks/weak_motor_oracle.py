@@ -34,19 +34,26 @@ from quadrl.envs.effects import PAPER_DISTURBANCES
 from quadrl.eval.protocol import EvaluationConfig, fly_batch
 
 
-class OracleAllocation:
-    """``controller`` with its commands re-scaled by the true motor efficiencies of ``core``'s vehicles."""
+class Wrapped:
+    """A controller flown through another's ``act``: everything else is the inner one's."""
 
     def __init__(self, controller):
         self.inner = controller
-        self.core = None
-        """The core being flown (set by the flight's first ``on_step``, before the first action)."""
 
     def __getattr__(self, name):
         return getattr(self.inner, name)
 
     def reset(self, n: int, dt: float) -> None:
         self.inner.reset(n, dt)
+
+
+class OracleAllocation(Wrapped):
+    """``controller`` with its commands re-scaled by the true motor efficiencies of ``core``'s vehicles."""
+
+    def __init__(self, controller):
+        super().__init__(controller)
+        self.core = None
+        """The core being flown (set by the flight's first ``on_step``, before the first action)."""
 
     def act(self, obs, targets):
         action = np.asarray(self.inner.act(obs, targets), dtype=np.float64)
@@ -57,14 +64,22 @@ class OracleAllocation:
         return np.clip((1.0 + action) / np.sqrt(efficiency) - 1.0, -1.0, 1.0)
 
 
-def success_over_feasible(name: str, policy: str | None, efficiency: float, seed: int, tests: int, mode: str) -> tuple[int, int]:
-    """Successes and feasible tests of ``quadrl stress``'s motor-fault tests at ``efficiency``,
-    flown by the network's commands as they are (``mode`` "network"), re-scaled by the truth
-    ("oracle") or as the policy file asks ("file": its ``motor_allocation``, where it has one)."""
+def flight(name: str, policy: str | None, efficiency: float, seed: int, mode: str):
+    """``(controller, flown, config)`` for the motor-fault tests at ``efficiency``: the controller
+    loaded (with its file's allocation in ``mode`` "file" only), what flies (the oracle wraps it in
+    "oracle") and the payload course with the paper's disturbances and the weak motor."""
     controller = controllers.load(name, **({} if policy is None else {"policy": policy}),
                                   **({} if mode == "file" else {"allocation": False}))
     flown = OracleAllocation(controller) if mode == "oracle" else controller
     config = EvaluationConfig(task="payload", disturbances={**PAPER_DISTURBANCES, "motor_fault": efficiency}, seed=seed)
+    return controller, flown, config
+
+
+def success_over_feasible(name: str, policy: str | None, efficiency: float, seed: int, tests: int, mode: str) -> tuple[int, int]:
+    """Successes and feasible tests of ``quadrl stress``'s motor-fault tests at ``efficiency``,
+    flown by the network's commands as they are (``mode`` "network"), re-scaled by the truth
+    ("oracle") or as the policy file asks ("file": its ``motor_allocation``, where it has one)."""
+    _, flown, config = flight(name, policy, efficiency, seed, mode)
     feasible: list[np.ndarray] = []
 
     def on_step(core, ended):
@@ -88,12 +103,9 @@ def losses(name: str, policy: str | None, efficiency: float, seed: int, tests: i
     number, failure, duration (s), and the weak motor's estimate at :data:`ESTIMATE_TIMES_S`."""
     flights = {}
     for mode in ("file", "oracle"):
-        controller = controllers.load(name, **({} if policy is None else {"policy": policy}),
-                                      **({} if mode == "file" else {"allocation": False}))
+        controller, flown, config = flight(name, policy, efficiency, seed, mode)
         if mode == "file" and getattr(controller, "allocation_settings", None) is None:
             raise ValueError(f"--losses: the {name!r} file flies no motor allocation, so it has no estimate to follow")
-        flown = OracleAllocation(controller) if mode == "oracle" else controller
-        config = EvaluationConfig(task="payload", disturbances={**PAPER_DISTURBANCES, "motor_fault": efficiency}, seed=seed)
         seen = {"estimates": []}
 
         def on_step(core, ended, mode=mode, controller=controller, flown=flown, seen=seen):
@@ -125,17 +137,12 @@ TRACE_EVERY_S = 0.1
 """How often ``--trace`` prints a flight's state [chosen: four steps at 40 Hz]."""
 
 
-class Recorded:
+class Recorded(Wrapped):
     """``controller`` keeping what it sent at each step."""
 
     def __init__(self, controller):
-        self.inner, self.sent = controller, []
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-    def reset(self, n: int, dt: float) -> None:
-        self.inner.reset(n, dt)
+        super().__init__(controller)
+        self.sent = []
 
     def act(self, obs, targets):
         out = np.asarray(self.inner.act(obs, targets), dtype=np.float64)
@@ -149,11 +156,8 @@ def trace(name: str, policy: str | None, efficiency: float, seed: int, test: int
     the distance to the target (m)."""
     out = []
     for mode in ("file", "oracle"):
-        controller = controllers.load(name, **({} if policy is None else {"policy": policy}),
-                                      **({} if mode == "file" else {"allocation": False}))
-        inner = OracleAllocation(controller) if mode == "oracle" else controller
+        controller, inner, config = flight(name, policy, efficiency, seed, mode)
         flown = Recorded(inner)
-        config = EvaluationConfig(task="payload", disturbances={**PAPER_DISTURBANCES, "motor_fault": efficiency}, seed=seed)
         steps = []
 
         def on_step(core, ended, mode=mode, controller=controller, inner=inner, steps=steps):

@@ -1160,3 +1160,16 @@ def test_a_policy_trained_with_the_allocation_flies_with_it(tmp_path):
     c = controllers.load("adaptive", policy=tmp_path / "run" / "policy.safetensors")
     assert c.allocation_settings is not None and c.allocation_settings.band == 0.05
     assert c.allocation_settings.gain_per_s == 0.25  # the fields not given are the module's
+
+
+def test_training_with_the_allocation_in_the_loop_resumes_exactly(tmp_path):
+    """The allocation's estimates are part of the training environment: a run stopped and resumed
+    from its checkpoint trains to the same weights as one that never stopped."""
+    looped = replace(SHORT, motor_allocation={"gain_per_s": 2.0, "band": 0.05}, ranges={"motor_fault": Range(0.3, 0.6, 1.0)})
+    config = TrainConfig("adaptive", TINY, seed=1, test_every=3, checkpoint_every=2, adaptive=looped)
+    whole = train(config, tmp_path / "a", progress=False)
+    train(config, tmp_path / "b", progress=False, stop_after_episodes=3)
+    resumed = train(config, tmp_path / "b", resume=True, progress=False)
+    assert resumed.env_steps == whole.env_steps and resumed.gradient_steps == whole.gradient_steps
+    for a, b in zip(_weights(whole.agent), _weights(resumed.agent)):
+        assert torch.equal(a, b)

@@ -94,9 +94,9 @@ class AllocationSettings:
     options, off by default (round 20's rule; the shipped adaptive file flies both since round 21,
     with K 0.5), that ``benchmarks/allocation_costs.py`` measures: ``yaw_free`` takes the yaw
     pattern ``(+, -, +, -)`` out of each step's excess (a yaw manoeuvre asks one pair of motors for
-    more than the other for seconds, which says nothing of a motor's efficiency), and ``band`` re-scales the commands by the estimate's deficit less the band,
-    ``1 - max(0, (1 - e) - band) / (1 - band)`` (a healthy vehicle's small, spurious deficits leave
-    its commands as they are)."""
+    more than the other for seconds, which says nothing of a motor's efficiency), and ``band``
+    re-scales the commands by the estimate's deficit less the band, ``1 - max(0, (1 - e) - band) /
+    (1 - band)`` (a healthy vehicle's small, spurious deficits leave its commands as they are)."""
 
     gain_per_s: float = ALLOCATION_GAIN
     average_s: float = ALLOCATION_AVERAGE_S

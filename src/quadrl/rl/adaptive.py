@@ -296,10 +296,7 @@ class AdaptiveConfig:
 
     def allocation_settings(self) -> AllocationSettings | None:
         """The motor allocation trained with (:attr:`motor_allocation`), else None."""
-        from quadrl.policy.flight_settings import settings_from_metadata
-
-        return settings_from_metadata(AllocationSettings, {"motor_allocation": self.motor_allocation}, "motor_allocation",
-                                      [f.name for f in fields(AllocationSettings)], "adaptive config")
+        return AllocationSettings.from_metadata({"motor_allocation": self.motor_allocation}, where="adaptive config")
 
     def family_ranges(self, family: str) -> dict[str, Range]:
         """The ranges ``family`` (``"paper"`` or ``"agile"``) draws from: :attr:`ranges`, with
