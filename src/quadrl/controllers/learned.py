@@ -122,7 +122,12 @@ class LearnedController:
         self.symmetry = asked if symmetry else None
         """The symmetry the policy file asks the network to be averaged over (``"half-turn"`` or
         ``"half-turn+diagonals"``, :mod:`quadrl.policy.symmetry`) where ``symmetry`` is True, else None."""
-        self.mirror = mirror_tables(self.symmetry, self.history) if self.symmetry is not None else None
+        self.allocation_input = self.metadata.get("allocation_input") is True
+        """Whether the actor reads the allocation's estimated deficits (a policy trained with them)."""
+        if self.allocation_input and not allocation:
+            raise ValueError(f"policy file {path} reads its motor allocation's estimates (allocation_input): "
+                             "it cannot be flown without its allocation")
+        self.mirror = mirror_tables(self.symmetry, self.history, self.allocation_input) if self.symmetry is not None else None
         """The maps the network is averaged over besides the identity (:func:`~quadrl.policy.symmetry.mirror_tables`), or None."""
         asked_allocation = AllocationSettings.from_metadata(self.metadata, where=f"policy file {path}")
         self.allocation_settings = asked_allocation if allocation else None
@@ -140,9 +145,9 @@ class LearnedController:
 
     def reset(self, n: int, dt: float) -> None:
         self.n = n
-        self.inputs = ActorInputs(n, dt, history=self.history, integral=self.use_integral,
-                                  settings=self.integral_settings)
         self.allocation = None if self.allocation_settings is None else MotorAllocation(n, dt, self.allocation_settings)
+        self.inputs = ActorInputs(n, dt, history=self.history, integral=self.use_integral, settings=self.integral_settings,
+                                  allocation=self.allocation if self.allocation_input else None)
         if self.pid is not None:
             self.pid.reset(n, dt)
 

@@ -349,6 +349,9 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
     if learned.allocation_settings is not None and learned.pid is not None:
         raise ValueError(f"policy file {path} asks a cascade for a motor allocation (motor_allocation), which the "
                          "exports do not carry beside the velocity PID; export it with --no-allocation")
+    if learned.allocation_input:
+        raise ValueError(f"policy file {path} reads its motor allocation's estimates (allocation_input), which the ONNX "
+                         "and C exports do not feed the network yet; fly it in Python (quadrl.controllers.load)")
     metadata = {k: v for k, v in learned.metadata.items() if k != "actor"}
     gains = learned.pid.gains if learned.pid is not None else None
     provenance = {

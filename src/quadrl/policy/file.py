@@ -94,9 +94,10 @@ def save_policy(path: str | Path, actor: torch.nn.Module, metadata: dict) -> Pat
 
 def expected_obs_dim(meta: dict) -> int:
     """The actor input width a policy's metadata implies: SPEC 3's 12, or the adaptive
-    controller's window (:func:`quadrl.policy.history.input_width` of its ``history``)."""
+    controller's window (:func:`quadrl.policy.history.input_width` of its ``history``, with the
+    allocation's deficits where ``allocation_input`` is true)."""
     if meta.get("controller") == "adaptive":
-        return input_width(meta.get("history"))
+        return input_width(meta.get("history"), meta.get("allocation_input") is True)
     return OBS_DIM
 
 
@@ -201,6 +202,12 @@ def _check(path: Path, state: dict, meta: Any) -> None:
         from quadrl.policy.allocation import AllocationSettings
 
         AllocationSettings.from_metadata(meta, where=f"policy file {path}")
+    if "allocation_input" in meta:  # the actor reads the allocation's estimated deficits (quadrl.policy.history)
+        value = meta["allocation_input"]
+        if value is not True or meta.get("controller") != "adaptive":
+            raise _fail(path, f"has allocation_input = {value!r}; it is true or absent, and only an adaptive policy's")
+        if "motor_allocation" not in meta:
+            raise _fail(path, "has allocation_input = true but no motor_allocation to read the deficits from")
     if "symmetry" in meta:  # the network averaged with its mirror image (quadrl.policy.symmetry)
         from quadrl.policy.symmetry import symmetry_from_metadata
 

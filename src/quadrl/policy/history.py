@@ -14,6 +14,9 @@ columns                meaning
 12 .. 12 + 12K - 1     ``o_(t-1), ..., o_(t-K)``, newest first
 12 + 12K .. 12 + 16K   ``a_(t-1), ..., a_(t-K)``, newest first (normalized motors)
 12 + 16K               the control period over 25 ms (1 at 40 Hz, 0.4 at 100 Hz)
+13 + 16K .. 16 + 16K   only with ``allocation_input``: each motor's estimated deficit
+                       ``1 - e`` (:mod:`quadrl.policy.allocation`; 0: healthy), as the
+                       allocation held it when the actor acts
 =====================  ==========================================================
 
 Why a stacked window and not a recurrent encoder [chosen]: the replay buffer stays one row per
@@ -34,6 +37,8 @@ import numpy as np
 
 OBS_WIDTH = 12  # [SPEC 3]
 ACT_WIDTH = 4  # [SPEC 3]
+DEFICIT_WIDTH = 4
+"""Columns of the motor allocation's estimated deficits, one per motor (``allocation_input``)."""
 HISTORY_RANGE = (0, 64)
 """History lengths accepted (control steps) [chosen: 64 steps are 1.6 s at 40 Hz, past any delay
 worth inferring; 0 is the ablation without a history]."""
@@ -55,9 +60,10 @@ def period_entry(dt: float) -> np.float32:
     return np.float32(dt / PERIOD_SCALE_S)
 
 
-def input_width(history: int) -> int:
-    """Width of the adaptive actor's input for a window of ``history`` steps."""
-    return OBS_WIDTH + check_history(history) * (OBS_WIDTH + ACT_WIDTH) + 1
+def input_width(history: int, deficits: bool = False) -> int:
+    """Width of the adaptive actor's input for a window of ``history`` steps (and, with
+    ``deficits``, the allocation's four estimated deficits after it)."""
+    return OBS_WIDTH + check_history(history) * (OBS_WIDTH + ACT_WIDTH) + 1 + (DEFICIT_WIDTH if deficits else 0)
 
 
 class HistoryWindow:
@@ -78,15 +84,19 @@ class HistoryWindow:
         self.observations[index] = np.asarray(obs, np.float32)[:, None, :]
         self.actions[index] = 0.0
 
-    def inputs(self, obs: np.ndarray) -> np.ndarray:
-        """The ``(n, width)`` input rows for the observations now ``obs`` ``(n, 12)``."""
+    def inputs(self, obs: np.ndarray, estimates: np.ndarray | None = None) -> np.ndarray:
+        """The ``(n, width)`` input rows for the observations now ``obs`` ``(n, 12)``; with
+        ``estimates`` (the allocation's efficiencies ``(n, 4)``), their deficits ``1 - e`` last."""
         n = self.n
-        return np.concatenate([
+        parts = [
             np.asarray(obs, np.float32).reshape(n, OBS_WIDTH),
             self.observations.reshape(n, -1),
             self.actions.reshape(n, -1),
             np.full((n, 1), self.period, np.float32),
-        ], axis=1)
+        ]
+        if estimates is not None:
+            parts.append((1.0 - np.asarray(estimates, np.float64)).astype(np.float32).reshape(n, DEFICIT_WIDTH))
+        return np.concatenate(parts, axis=1)
 
     def push(self, obs: np.ndarray, action: np.ndarray) -> None:
         """Remember the observation ``obs`` the vehicles acted on and the ``action`` they took."""

@@ -22,11 +22,16 @@ class ActorInputs:
 
     ``history``: the adaptive controller's window (control steps), None for the paper's
     single-observation policies. ``integral``: shift the position error by its integral, with
-    ``settings`` (the policy's K, R, L)."""
+    ``settings`` (the policy's K, R, L). ``allocation``: the motor allocation whose estimated
+    deficits end each row (a policy trained with ``allocation_input``), read as it holds them
+    when the rows are built, i.e. before it re-scales this step's commands; None: no such columns."""
 
     def __init__(self, n: int, dt: float, *, history: int | None, integral: bool,
-                 settings: IntegralSettings = DEFAULT_INTEGRAL):
+                 settings: IntegralSettings = DEFAULT_INTEGRAL, allocation=None):
+        if allocation is not None and history is None:
+            raise ValueError("the allocation's deficits are an input of the adaptive controller's window (history), not of a single observation")
         self.n = int(n)
+        self.allocation = allocation
         self.integral = PositionIntegral(self.n, dt, settings) if integral else None
         self.window = HistoryWindow(self.n, history, dt) if history is not None else None
         self._first = True
@@ -47,7 +52,7 @@ class ActorInputs:
             self.window.reset(np.arange(self.n), seen)
             self._first = False
         self._seen = seen
-        return self.window.inputs(seen)
+        return self.window.inputs(seen, None if self.allocation is None else self.allocation.estimate)
 
     def acted(self, action: np.ndarray) -> None:
         """Remember the action taken on this step's rows (the window's next entry)."""

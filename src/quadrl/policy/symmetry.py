@@ -53,7 +53,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH
+from quadrl.policy.history import ACT_WIDTH, DEFICIT_WIDTH, OBS_WIDTH, input_width
 
 HALF_TURN = "half-turn"
 """Averaged over the half turn (metadata ``"symmetry": "half-turn"``)."""
@@ -113,18 +113,19 @@ def symmetry_from_metadata(metadata: dict, controller: str, where: str = "policy
     return value
 
 
-def mirror_table(history: int | None, element: str = "half-turn") -> tuple[np.ndarray, np.ndarray]:
+def mirror_table(history: int | None, element: str = "half-turn", deficits: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """``(source, sign)`` for the actor's input row: mirrored column ``k`` is
     ``sign[k] * row[source[k]]``. ``history``: the adaptive window (:mod:`quadrl.policy.history`'s
     layout), None for the 12 values of the paper's policies; ``element``: ``"half-turn"``,
-    ``"diagonal"`` or ``"anti-diagonal"``."""
+    ``"diagonal"`` or ``"anti-diagonal"``; ``deficits``: the row ends with the allocation's four
+    estimated deficits, which are the motors' and so relabelled as the actions are."""
     if element not in MAPS:
         raise ValueError(f"element = {element!r} must be one of {list(MAPS)}")
     obs_source, obs_sign, action_source = MAPS[element]
     if history is None:
         return obs_source.copy(), obs_sign.copy()
     k = int(history)
-    width = OBS_WIDTH + k * (OBS_WIDTH + ACT_WIDTH) + 1
+    width = input_width(k, deficits)
     source = np.arange(width, dtype=np.int64)
     sign = np.ones(width, np.float32)
     for j in range(k + 1):  # o_t, then o_(t-1) .. o_(t-K)
@@ -134,16 +135,19 @@ def mirror_table(history: int | None, element: str = "half-turn") -> tuple[np.nd
     for j in range(k):  # a_(t-1) .. a_(t-K): the motors relabelled, no sign
         start = actions + ACT_WIDTH * j
         source[start : start + ACT_WIDTH] = start + action_source
+    if deficits:
+        start = width - DEFICIT_WIDTH
+        source[start:] = start + action_source
     return source, sign
 
 
-def mirror_tables(symmetry: str, history: int | None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+def mirror_tables(symmetry: str, history: int | None, deficits: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """``(source, sign, action_source)`` of each map ``symmetry`` averages over besides the
     identity (:data:`ELEMENTS`' order): the row's table (:func:`mirror_table`) and the motors of
     the network's action on the mirrored row (mirrored action ``k`` is its ``action_source[k]``)."""
     if symmetry not in ELEMENTS:
         raise ValueError(f"symmetry = {symmetry!r} must be one of {list(SYMMETRIES)}")
-    return [(*mirror_table(history, name), MAPS[name][2].copy()) for name in ELEMENTS[symmetry]]
+    return [(*mirror_table(history, name, deficits), MAPS[name][2].copy()) for name in ELEMENTS[symmetry]]
 
 
 def mirror_rows(rows: np.ndarray, table: tuple[np.ndarray, ...]) -> np.ndarray:

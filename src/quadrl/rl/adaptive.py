@@ -255,6 +255,12 @@ class AdaptiveConfig:
     window and the replay buffer hold the actor's own actions, as the flying controller's window
     does, so the allocation is part of the vehicle the actor learns to fly. None [chosen: as every
     run before round 21 was trained; the allocation was added in flight only]."""
+    allocation_input: bool = False
+    """With :attr:`motor_allocation`: the actor also reads the allocation's estimated deficit of
+    each motor (``1 - e``, :mod:`quadrl.policy.history`'s last four columns), so that it can tell
+    what the allocation already corrects from what is left to it; the finished policy file asks to
+    be flown so. A warm start from a file without these columns begins with zero weights on them
+    (the same actions). False [chosen: as every run before round 22 was trained]."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -280,11 +286,14 @@ class AdaptiveConfig:
         if self.teacher_channels not in TEACHER_CHANNELS:
             raise ValueError(f"adaptive config: teacher_channels = {self.teacher_channels!r} must be one of "
                              f"{', '.join(map(repr, TEACHER_CHANNELS))}")
-        for name in ("integral", "balanced_lift", "hover_lift", "mirror", "teacher_filter"):
+        for name in ("integral", "balanced_lift", "hover_lift", "mirror", "teacher_filter", "allocation_input"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"adaptive config: {name} = {getattr(self, name)!r} must be true or false")
         if self.motor_allocation is not None:
             self.allocation_settings()  # refuses a bad block in one line
+        elif self.allocation_input:
+            raise ValueError("adaptive config: allocation_input = true reads the motor allocation's estimates; "
+                             "give motor_allocation ({} for the module's settings) or set allocation_input to false")
         if self.balanced_lift and self.hover_lift:
             raise ValueError("adaptive config: balanced_lift and hover_lift are two rules for the same lift check; set one")
         ranges = _checked_ranges("ranges", self.ranges)
@@ -307,7 +316,7 @@ class AdaptiveConfig:
 
     @property
     def input_width(self) -> int:
-        return input_width(self.history)
+        return input_width(self.history, self.allocation_input)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -442,7 +451,7 @@ def privileged_mirror() -> tuple[np.ndarray, np.ndarray]:
     return source, sign
 
 
-def mirror_half(batch: dict, history: int, rng: np.random.Generator) -> dict:
+def mirror_half(batch: dict, history: int, rng: np.random.Generator, deficits: bool = False) -> dict:
     """A minibatch of :class:`~quadrl.rl.sac.ReplayBuffer` transitions (torch tensors) with a random
     half of its rows replaced by their mirror images (:data:`AdaptiveConfig.mirror`): the
     observation rows by :func:`~quadrl.policy.symmetry.mirror_table`, the actions' motors
@@ -454,7 +463,7 @@ def mirror_half(batch: dict, history: int, rng: np.random.Generator) -> dict:
     # Half the rows [chosen: each transition and its image equally likely, as under a symmetric
     # distribution of flights].
     rows = torch.from_numpy(np.flatnonzero(rng.random(len(batch["reward"])) < 0.5))
-    tables = {"obs": mirror_table(history), "next_obs": mirror_table(history),
+    tables = {"obs": mirror_table(history, deficits=deficits), "next_obs": mirror_table(history, deficits=deficits),
               "action": (ACTION_SOURCE, np.ones(len(ACTION_SOURCE), np.float32))}
     if "privileged" in batch:
         tables["privileged"] = tables["next_privileged"] = privileged_mirror()
@@ -589,6 +598,11 @@ class AdaptiveTrainingEnv:
         integral.reset(restarted)
         return integral.shift(np.asarray(obs, dtype=np.float64))
 
+    def _estimates(self, k: int) -> np.ndarray | None:
+        """Family ``k``'s allocation estimates where the actor reads them (``config.allocation_input``),
+        else None: as they stand after this step's re-scaling, what the next step's actor acts on."""
+        return self.allocations[k].estimate if self.config.allocation_input else None
+
     def set_progress(self, fraction: float) -> None:
         """Where training is (share of its budget): sets the curriculum of every family."""
         share, fraction = self.config.curriculum, float(min(1.0, max(0.0, fraction)))
@@ -612,7 +626,7 @@ class AdaptiveTrainingEnv:
             if self.allocations[k] is not None:
                 self.allocations[k].reset()
             self._last_obs[k] = seen
-            rows.append(window.inputs(seen))
+            rows.append(window.inputs(seen, self._estimates(k)))
         self.privileged = np.concatenate([privileged_features(env.core) for env, _ in self.parts])
         return np.concatenate(rows), {}
 
@@ -635,7 +649,7 @@ class AdaptiveTrainingEnv:
             if restarting.size:
                 window.reset(restarting, seen[restarting])
             self._last_obs[k] = seen
-            rows.append(window.inputs(seen))
+            rows.append(window.inputs(seen, self._estimates(k)))
             rewards.append(reward)
             terms.append(term)
             truncs.append(trunc)

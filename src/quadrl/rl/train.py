@@ -31,7 +31,7 @@ from quadrl.envs.observation import E_POS
 from quadrl.envs.wrappers import VelocityCommandVectorEnv
 from quadrl.io import ViewReader, atomic_write_checked, file_sha256, read_checked, write_csv
 from quadrl.policy.file import save_policy
-from quadrl.policy.history import OBS_WIDTH
+from quadrl.policy.history import DEFICIT_WIDTH, OBS_WIDTH
 from quadrl.policy.symmetry import mirror_tables
 from quadrl.rl import state_tree
 from quadrl.rl.adaptive import PRIVILEGED_WIDTH, AdaptiveConfig, AdaptiveTrainingEnv, discounts, mirror_half, taught_rows, weak_motors
@@ -180,13 +180,18 @@ def warm_start_actor(config: TrainConfig, width: int) -> tuple[dict[str, torch.T
     if tuple(meta["hidden"]) != hidden:
         raise ValueError(f"--init-policy {path}: its actor has hidden sizes {meta['hidden']}, this run's preset "
                          f"{config.sac.preset!r} has {list(hidden)}; warm-start a run of the policy's sizes")
-    if meta["obs_dim"] != width:
+    widened = (config.adaptive is not None and config.adaptive.allocation_input and not meta.get("allocation_input")
+               and meta["obs_dim"] + DEFICIT_WIDTH == width)
+    if meta["obs_dim"] != width and not widened:
         raise ValueError(f"--init-policy {path}: its actor reads {meta['obs_dim']} inputs (history {meta.get('history')}), "
                          f"this run's {width} (history {config.adaptive.history if config.adaptive else None}); "
                          "give the policy's --history")
+    if widened:  # the allocation's deficits enter with zero weights: the actor starts where the file flew
+        first = "body.0.weight"
+        state = {**state, first: torch.cat([state[first], state[first].new_zeros(state[first].shape[0], DEFICIT_WIDTH)], dim=1)}
     record = {"policy": Path(path).name, "sha256": file_sha256(path),
               "critic_warmup": config.critic_warmup, "initial_alpha": config.sac.initial_alpha,
-              "prior_weight": config.sac.prior_weight}
+              "prior_weight": config.sac.prior_weight, **({"widened_by_deficits": True} if widened else {})}
     return state, record
 
 
@@ -230,7 +235,7 @@ def new_state(config: TrainConfig, device: str | torch.device | None = "cpu", *,
         width, privileged = 12, 0
     obs, _ = env.reset(seed=config.seed)
     symmetry = config.adaptive.symmetry if config.adaptive is not None else None
-    tables = mirror_tables(symmetry, config.adaptive.history) if symmetry is not None else None
+    tables = mirror_tables(symmetry, config.adaptive.history, config.adaptive.allocation_input) if symmetry is not None else None
     agent = SAC(c, obs_dim=width, seed=config.seed, device=device, privileged_dim=privileged, symmetry_tables=tables)
     record = None
     if config.init_policy is not None and warm_start:
@@ -295,22 +300,26 @@ def score_policy(agent: SAC, controller: str, seed: int, n: int = TEST_VEHICLES,
 
 
 def score_adaptive(agent: SAC, history: int, seed: int, n: int = TEST_VEHICLES, gamma: float = 0.99,
-                   integral: bool = False) -> dict[str, float]:
+                   integral: bool = False, allocation=None, deficits: bool = False) -> dict[str, float]:
     """The adaptive controller's deterministic test flights, through its history window (and the
     position integral, where it trains with it): the waypoint experiment on the paper's vehicles
-    (40 Hz; ``test_*``) and on the agile ones (100 Hz; ``agile_test_*``)."""
+    (40 Hz; ``test_*``) and on the agile ones (100 Hz; ``agile_test_*``). ``allocation``: the
+    :class:`~quadrl.policy.allocation.AllocationSettings` the run trains with, flown in the test
+    flights where its estimates are an input of the actor (``deficits``), as in flight."""
     from quadrl.envs.gym_envs import make_vector_env
+    from quadrl.policy.allocation import MotorAllocation
     from quadrl.policy.inputs import ActorInputs
 
     out = {}
     for prefix, vehicles in (("test", None), ("agile_test", "agile-waypoint")):
         env = make_vector_env("waypoint", n, mode="experiment", vehicles=vehicles, autoreset=False)
-        inputs = ActorInputs(n, env.core.dt, history=history, integral=integral)
+        motors = MotorAllocation(n, env.core.dt, allocation) if deficits else None
+        inputs = ActorInputs(n, env.core.dt, history=history, integral=integral, allocation=motors)
 
-        def act(obs, inputs=inputs):
+        def act(obs, inputs=inputs, motors=motors):
             action = agent.act(inputs.rows(obs), deterministic=True)
             inputs.acted(action)
-            return action
+            return action if motors is None else motors.allocate(action, obs)
 
         out.update(_scores(_test_flights(env, act, n, seed, gamma), prefix))
     return out
@@ -363,7 +372,7 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                 if state.buffer.size >= c.batch_size and state.env_steps >= c.initial_random_steps:
                     batch = state.buffer.sample(c.batch_size, state.rng)
                     if config.adaptive is not None and config.adaptive.mirror:
-                        batch = mirror_half(batch, config.adaptive.history, state.rng)
+                        batch = mirror_half(batch, config.adaptive.history, state.rng, config.adaptive.allocation_input)
                     state.losses = state.agent.update(batch, actor=state.gradient_steps >= config.critic_warmup)
                     state.gradient_steps += 1
             if by_steps:
@@ -385,7 +394,8 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
                        "elapsed_s": time.perf_counter() - started}
                 if config.adaptive is not None:
                     row.update(score_adaptive(state.agent, config.adaptive.history, seed=10_000 + config.seed,
-                                              integral=config.adaptive.integral))
+                                              integral=config.adaptive.integral, allocation=config.adaptive.allocation_settings(),
+                                              deficits=config.adaptive.allocation_input))
                 else:
                     row.update(score_policy(state.agent, config.controller, seed=10_000 + config.seed, velocity_gains=config.velocity_gains))
                 state.metrics.append(row)
@@ -412,6 +422,8 @@ def train(config: TrainConfig, out: str | Path, *, resume: bool = False, progres
             # trained with the allocation in its loop, so flown with it
             **({"motor_allocation": config.adaptive.allocation_settings().to_dict()}
                if config.adaptive is not None and config.adaptive.motor_allocation is not None else {}),
+            # the actor reads the allocation's deficits, so the file cannot be flown without them
+            **({"allocation_input": True} if config.adaptive is not None and config.adaptive.allocation_input else {}),
             **({"warm_start": state.warm_start} if state.warm_start is not None else {}),
             **({"teacher": state.teacher} if state.teacher is not None else {})})
     return state
