@@ -38,7 +38,8 @@ import numpy as np
 OBS_WIDTH = 12  # [SPEC 3]
 ACT_WIDTH = 4  # [SPEC 3]
 DEFICIT_WIDTH = 4
-"""Columns of the motor allocation's estimated deficits, one per motor (``allocation_input``)."""
+"""Columns of the motor allocation's estimated deficits (``allocation_input``) [derived: one per
+motor, in the actions' order, SPEC 3]."""
 HISTORY_RANGE = (0, 64)
 """History lengths accepted (control steps) [chosen: 64 steps are 1.6 s at 40 Hz, past any delay
 worth inferring; 0 is the ablation without a history]."""
