@@ -125,8 +125,69 @@ def test_a_policy_trained_with_the_estimates_reads_them_in_flight(tmp_path):
     assert np.isfinite(c.act(np.zeros((2, 12)), None)).all()
     with pytest.raises(ValueError, match="cannot be flown without its allocation"):
         controllers.load("adaptive", policy=path, allocation=False)
-    with pytest.raises(ValueError, match="the ONNX and C exports do not feed the network yet"):
-        export("adaptive", "onnx", tmp_path / "out.onnx", policy=path)
+    with pytest.raises(ValueError, match="cannot be flown without its allocation"):
+        export("adaptive", "onnx", tmp_path / "out.onnx", policy=path, allocation=False)
+
+
+def _reading_the_deficits(tmp_path):
+    """The shipped adaptive file widened by the deficit columns, with weights on them large enough
+    that an export which read them wrong (or not at all) would act differently."""
+    from quadrl.policy.actor import Actor
+
+    tensors, meta = load_policy(shipped_policy_path("adaptive"), "adaptive")
+    width = input_width(meta["history"])
+    actor = Actor(width + DEFICIT_WIDTH, 4, tuple(meta["hidden"]))
+    first = tensors["body.0.weight"]
+    extra = torch.from_numpy(np.random.default_rng(7).normal(0.0, 0.3, (first.shape[0], DEFICIT_WIDTH)).astype(np.float32))
+    actor.load_state_dict({**tensors, "body.0.weight": torch.cat([first, extra], dim=1)})
+    kept = {k: v for k, v in meta.items() if k not in ("format", "version", "obs_dim", "act_dim")}
+    return save_policy(tmp_path / "deficits.safetensors", actor, {**kept, "allocation_input": True})
+
+
+def test_the_exports_feed_the_network_the_deficits_as_python(tmp_path):
+    """ONNX and C read the deficits from the allocation state they carry, before this step's update,
+    as the Python controller reads them: step by step over flights with one weak motor, from the
+    same state (:func:`~quadrl.deploy.parity.shadow_window`), the actions within the adaptive
+    exports' tolerance and the window's observations the same bits, while the estimates move."""
+    import json
+    import subprocess
+
+    from quadrl.controllers.learned import LearnedController
+    from quadrl.deploy import export
+    from quadrl.deploy.c_export import CFLAGS, CPolicy, compile_shared
+    from quadrl.deploy.onnx_export import WINDOW_KEY, OnnxController, onnx_metadata
+    from quadrl.deploy.parity import c_window_step, onnx_window_step, record_flights, shadow_window
+
+    path = _reading_the_deficits(tmp_path)
+    reference = LearnedController("adaptive", path)
+    flights = record_flights(reference, tests=8, task="payload", disturbances={"motor_fault": 0.4})
+    n, dt = flights.obs.shape[1], 1 / 40
+    onnx_file = export("adaptive", "onnx", tmp_path / "d.onnx", policy=path)[0]
+    source, header = export("adaptive", "c", tmp_path / "d.c", policy=path)
+    policy = CPolicy(compile_shared(source, tmp_path / "libd.so"))
+    policy.reset(n)
+    estimates = []
+    step = c_window_step(policy)
+
+    def watched(obs):
+        out = step(obs)
+        estimates.append(out[2][:, :4].min())
+        return out
+    c = shadow_window(reference, flights.obs, dt, watched)
+    controller = OnnxController(onnx_file)
+    controller.reset(n, dt)
+    o = shadow_window(LearnedController("adaptive", path), flights.obs, dt, onnx_window_step(controller))
+    for result in (c, o):
+        assert result["same_observations"] and result["action"] <= 1e-5, result
+    assert min(estimates) < 0.7  # the weak motor's deficit was large enough to matter
+    window = json.loads(onnx_metadata(onnx_file)[WINDOW_KEY])
+    assert window["allocation_input"] is True and window["input_size"] == input_width(window["history"], True)
+    assert policy.input_size == input_width(window["history"], True)
+    assert "1.0 - s->motor_efficiency[k]" in source.read_text()
+    # the network needs the estimates: the file refuses a build without the allocation
+    build = subprocess.run(["cc", *CFLAGS, "-DQUADRL_POLICY_NO_ALLOCATION", "-c", str(source), "-o", str(tmp_path / "x.o")],
+                           capture_output=True, text=True)
+    assert build.returncode != 0 and "allocation_input" in build.stderr
 
 
 def test_a_file_asks_for_the_estimates_only_with_an_allocation(tmp_path):

@@ -68,7 +68,9 @@ The generated code allocates nothing and includes only ``<math.h>`` (link with `
   action), ``motor_allocation`` steps them in double, numpy's operations in their order, and
   overwrites the action with the re-scaled commands. ``quadrl_policy_motor_allocation(s, out[8])``
   reads the state (the ONNX ``allocation`` layout); ``-DQUADRL_POLICY_NO_ALLOCATION`` sends the
-  network's commands as they are.
+  network's commands as they are. A policy trained with ``allocation_input`` also reads
+  ``(float)(1.0 - motor_efficiency[k])`` at the end of its input row, before this step's update, as
+  in Python; its file refuses ``-DQUADRL_POLICY_NO_ALLOCATION`` with ``#error`` (its network needs them).
 - Every export with a control period (cascade, integral, window, allocation) defines ``quadrl_policy_dt_s()``.
 
 Constants of the PID (allocation, tilt limit, anti-windup, setpoint scales) and of the position
@@ -96,7 +98,7 @@ from quadrl.controllers.velocity_commands import VELOCITY_SCALE_M_S, YAW_RATE_SC
 from quadrl.deploy.policy import (ACTION_SIZE, CONTROL_DT_S, OBS_SIZE, ExportedPolicy, symmetry_rule, window_rule,
                                   window_size)
 from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, YAW_PATTERN, AllocationSettings
-from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
+from quadrl.policy.history import ACT_WIDTH, DEFICIT_WIDTH, OBS_WIDTH, PERIOD_SCALE_S
 from quadrl.policy.integral import DEFAULT_INTEGRAL, IntegralSettings
 from quadrl.policy.symmetry import ELEMENTS, mirror_tables
 
@@ -338,7 +340,7 @@ def _symmetry_code(policy: ExportedPolicy) -> str:
     """``symmetric_network``: the network on the input and on each of its mirror images, the actions
     averaged (:mod:`quadrl.policy.symmetry`), in float as Python: the half turn
     ``0.5f * (a[k] + b[P[k]])``, the group of four ``0.25f * ((a[k] + b[P_b[k]]) + (c[P_c[k]] + d[P_d[k]]))``."""
-    tables = mirror_tables(policy.symmetry, policy.history)
+    tables = mirror_tables(policy.symmetry, policy.history, policy.allocation_input)
     width = len(tables[0][0])
 
     def table(values, fmt):
@@ -398,12 +400,16 @@ def _windowed_motor_code(policy: ExportedPolicy) -> str:
     k = policy.history
     width = policy.input_size
     allocated = policy.allocation_settings is not None
+    deficits = policy.allocation_input
+    period_at = width - 1 - (DEFICIT_WIDTH if deficits else 0)
     obs_start, act_start = OBS_WIDTH, OBS_WIDTH + k * OBS_WIDTH
     seen = (["    position_integral_input(s, obs, seen); /* first: the network reads this step's integral */"]
             if policy.integral else [f"    for (k = 0; k < {OBS_WIDTH}; ++k) seen[k] = obs[k];"])
     lines = [
         "/* The adaptive controller's window (quadrl.policy.history.HistoryWindow): the network reads",
-        f" * seen (12), o_(t-1) .. o_(t-{k}) (12 each), a_(t-1) .. a_(t-{k}) (4 each), newest first, and the period. */",
+        f" * seen (12), o_(t-1) .. o_(t-{k}) (12 each), a_(t-1) .. a_(t-{k}) (4 each), newest first, and the period"
+        + (", then the motor allocation's estimated deficits 1 - e (4), as its state holds them before this step's update. */"
+           if deficits else ". */"),
         f"static void window_input({'' if k else 'const '}quadrl_policy_state *s, const float seen[{OBS_WIDTH}], float in[{width}])",
         "{",
     ]
@@ -421,9 +427,11 @@ def _windowed_motor_code(policy: ExportedPolicy) -> str:
             f"    for (j = 0; j < {k}; ++j) for (k = 0; k < {ACT_WIDTH}; ++k) in[{act_start} + {ACT_WIDTH} * j + k] = s->window_act[j][k];",
         ]
     else:
-        lines += ["    int k;", "    (void)s;", f"    for (k = 0; k < {OBS_WIDTH}; ++k) in[k] = seen[k];"]
+        lines += ["    int k;", *([] if deficits else ["    (void)s;"]), f"    for (k = 0; k < {OBS_WIDTH}; ++k) in[k] = seen[k];"]
     lines += [
-        f"    in[{width - 1}] = (float)(QUADRL_POLICY_DT_S / QUADRL_POLICY_PERIOD_SCALE_S); /* the control period / 25 ms */",
+        f"    in[{period_at}] = (float)(QUADRL_POLICY_DT_S / QUADRL_POLICY_PERIOD_SCALE_S); /* the control period / 25 ms */",
+        *([f"    for (k = 0; k < {DEFICIT_WIDTH}; ++k) in[{period_at + 1} + k] = (float)(1.0 - s->motor_efficiency[k]); /* as numpy: in double, one rounding */"]
+          if deficits else []),
         "}",
         "",
     ]
@@ -483,7 +491,7 @@ def _window_doc(policy: ExportedPolicy) -> str:
         "",
         f"History window (quadrl.policy.history, K = {k} steps): quadrl_policy_network reads",
         f"QUADRL_POLICY_INPUT_SIZE = {policy.input_size} floats, built by quadrl_policy_act from obs and the state:",
-        textwrap.fill(window_rule(k, policy.dt_s) + ".", width=96),
+        textwrap.fill(window_rule(k, policy.dt_s, policy.allocation_input) + ".", width=96),
         "In C: seen = obs with the integral's shift; the window is s->window_obs[0..K-1] and",
         "s->window_act[0..K-1] (newest first), filled at the first step after quadrl_policy_reset; the",
         "period is (float)(QUADRL_POLICY_DT_S / QUADRL_POLICY_PERIOD_SCALE_S): build with",
@@ -748,7 +756,8 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
           if cascade else []),
         *(_comment_lines(_integral_doc(cascade, policy.dt_s, policy.integral_settings)) if integral else []),
         *(_comment_lines(_window_doc(policy)) if history is not None else []),
-        *(_comment_lines("\n" + textwrap.fill("Symmetric: quadrl_policy_act's action is " + symmetry_rule(history, policy.symmetry) + ".", width=96))
+        *(_comment_lines("\n" + textwrap.fill("Symmetric: quadrl_policy_act's action is "
+                                              + symmetry_rule(history, policy.symmetry, policy.allocation_input) + ".", width=96))
           if policy.symmetry is not None else []),
         *(_comment_lines(_allocation_doc(policy.dt_s, allocation)) if allocation is not None else []),
         " * Call quadrl_policy_reset at the start of every flight, then quadrl_policy_act once per step.",
@@ -771,7 +780,7 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            f"#define QUADRL_POLICY_DT_S {c_double(policy.dt_s)} /* control period (s), {rate_note} */",
            "#endif"] if stepped else []),
         *([f"#define QUADRL_POLICY_HISTORY {history} /* K: steps in the window */",
-           f"#define QUADRL_POLICY_INPUT_SIZE {policy.input_size} /* the network's input: 12 + 16 K + 1 */",
+           f"#define QUADRL_POLICY_INPUT_SIZE {policy.input_size} /* the network's input: 12 + 16 K + 1{' + 4 deficits' if policy.allocation_input else ''} */",
            f"#define QUADRL_POLICY_PERIOD_SCALE_S {c_double(PERIOD_SCALE_S)} /* the period enters as dt / 25 ms */"]
           if history is not None else []),
         *(["/* The position integral's constants (quadrl.policy.integral); see above. */",
@@ -788,7 +797,10 @@ def to_c(policy: ExportedPolicy, stem: str = "quadrl_policy") -> tuple[str, str]
            f"#define QUADRL_POLICY_ALLOCATION_FLOOR {c_double(allocation.floor)} /* F */",
            f"#define QUADRL_POLICY_ALLOCATION_EPS {c_double(COMMAND_EPS)} /* eps */",
            *([f"#define QUADRL_POLICY_ALLOCATION_BAND {c_double(allocation.band)} /* the dead band on the deficit */"]
-             if allocation.band else [])]
+             if allocation.band else []),
+           *(["#ifdef QUADRL_POLICY_NO_ALLOCATION",
+              "#error \"this policy's network reads the motor allocation's estimated deficits (allocation_input): it cannot be built without the allocation\"",
+              "#endif"] if policy.allocation_input else [])]
           if allocation is not None else []),
         "",
         "typedef struct {",

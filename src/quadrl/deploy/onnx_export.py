@@ -55,7 +55,10 @@ The network's clipped action (the one the window keeps) is re-scaled after the w
 ``action`` is what the motors are sent; the float64 steps are
 :meth:`~quadrl.policy.allocation.MotorAllocation.allocate`'s, one rounding each in its order, so the
 state is the Python one bit for bit given the same action (``quadrl.motor_allocation`` in
-``metadata_props``: the constants and the rule). ``export(..., allocation=False)`` leaves it out.
+``metadata_props``: the constants and the rule). ``export(..., allocation=False)`` leaves it out. A
+policy trained with ``allocation_input`` also reads ``float32(1 - e)`` from that input, ``e`` its
+first four columns as fed (before this step's update), after the period: the window row's last four
+entries, as the Python controller builds them (``quadrl.history_window`` says ``allocation_input``).
 
 ``export(..., integral=False)`` writes the network alone (``obs`` -> ``action``, no state): the
 controller ``quadrl.controllers.load(NAME, integral=False)`` flies, the file of before the integral
@@ -85,7 +88,7 @@ from quadrl.deploy.policy import (ACTION_SIZE, OBS_SIZE, ExportedPolicy, allocat
                                   integral_constants, integral_rule, symmetry_constants, symmetry_rule, window_constants,
                                   window_rule, window_size)
 from quadrl.policy.allocation import COMMAND_EPS, STATE_SIZE, YAW_PATTERN, AllocationSettings
-from quadrl.policy.history import ACT_WIDTH, OBS_WIDTH, period_entry
+from quadrl.policy.history import ACT_WIDTH, DEFICIT_WIDTH, OBS_WIDTH, period_entry
 from quadrl.policy.integral import IntegralSettings
 from quadrl.policy.symmetry import ELEMENTS, mirror_tables
 
@@ -183,10 +186,14 @@ def _speed_condition_nodes(n) -> list:
     ]
 
 
-def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str) -> tuple[list, list, str]:
+def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str,
+                  deficits: bool = False) -> tuple[list, list, str]:
     """Nodes and initializers that build the adaptive network's input from ``seen`` (the
-    observation it reads) and the ``WINDOW_INPUT`` state; returns (nodes, initializers, input
-    name). :func:`_window_out_nodes` writes the next state."""
+    observation it reads) and the ``WINDOW_INPUT`` state, and with ``deficits`` the allocation's
+    estimated deficits ``float32(1 - e)`` from the ``ALLOCATION_INPUT`` state last; returns (nodes,
+    initializers, input name). :func:`_window_out_nodes` writes the next state."""
+    from onnx import TensorProto
+
     def const(name, value, dtype=np.int64):
         return numpy_helper.from_array(np.array(value, dtype), name)
 
@@ -200,8 +207,18 @@ def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str) ->
         n("Concat", ["window.rows", "window.one"], ["window.column_shape"], name="window.column_shape", axis=0),
         n("Expand", ["window.period", "window.column_shape"], ["window.period_column"], name="window.period_column"),
     ]
+    last = ["window.period_column"]
+    if deficits:  # as numpy: (1.0 - e) in float64, then one rounding to float32
+        initializers += [const("window.estimate_end", [DEFICIT_WIDTH]), numpy_helper.from_array(np.array(1.0), "window.one64")]
+        nodes += [
+            n("Slice", [ALLOCATION_INPUT, "window.first", "window.estimate_end", "window.one"], ["window.estimates"],
+              name="window.estimates"),
+            n("Sub", ["window.one64", "window.estimates"], ["window.deficits64"], name="window.deficits64"),
+            n("Cast", ["window.deficits64"], ["window.deficits"], name="window.deficits", to=TensorProto.FLOAT),
+        ]
+        last.append("window.deficits")
     if k == 0:
-        nodes.append(n("Concat", [seen, "window.period_column"], ["window.input"], name="window.input", axis=1))
+        nodes.append(n("Concat", [seen, *last], ["window.input"], name="window.input", axis=1))
         return nodes, initializers, "window.input"
     initializers += [const("window.obs_end", [obs_end]), const("window.act_end", [act_end]),
                      const("window.state_end", [act_end + 1]), const("window.repeats", [1, k]),
@@ -214,7 +231,7 @@ def _window_nodes(helper, numpy_helper, history: int, dt_s: float, seen: str) ->
         n("Tile", [seen, "window.repeats"], ["window.first_obs"], name="window.first_obs"),  # the first step: o_t K times
         n("Where", ["window.is_started", "window.past_obs", "window.first_obs"], ["window.obs"], name="window.obs"),
         n("Where", ["window.is_started", "window.past_act", "window.zero"], ["window.act"], name="window.act"),
-        n("Concat", [seen, "window.obs", "window.act", "window.period_column"], ["window.input"], name="window.input", axis=1),
+        n("Concat", [seen, "window.obs", "window.act", *last], ["window.input"], name="window.input", axis=1),
     ]
     return nodes, initializers, "window.input"
 
@@ -359,7 +376,8 @@ def _symmetry_nodes(helper, numpy_helper, policy: ExportedPolicy, network_input:
     n = helper.make_node
     nodes, initializers, mirrored = [], [], []
     for j, (name, (source, sign, action_source)) in enumerate(zip(ELEMENTS[policy.symmetry],
-                                                                   mirror_tables(policy.symmetry, policy.history))):
+                                                                   mirror_tables(policy.symmetry, policy.history,
+                                                                                 policy.allocation_input))):
         p = "mirror." if j == 0 else f"mirror.{name}."  # the half turn's names as before the reflections
         initializers += [numpy_helper.from_array(source, f"{p}source"), numpy_helper.from_array(sign, f"{p}sign"),
                          numpy_helper.from_array(action_source, f"{p}action_source")]
@@ -392,7 +410,8 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
     windowed = policy.history is not None and policy.history > 0
     if policy.history is not None:
         seen = current
-        more_nodes, more_initializers, current = _window_nodes(helper, numpy_helper, policy.history, policy.dt_s, seen)
+        more_nodes, more_initializers, current = _window_nodes(helper, numpy_helper, policy.history, policy.dt_s, seen,
+                                                               policy.allocation_input)
         nodes += more_nodes
         initializers += more_initializers
     for k, layer in enumerate(policy.layers):
@@ -437,9 +456,9 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
             outputs.append(helper.make_tensor_value_info(WINDOW_OUTPUT, TensorProto.FLOAT, ["N", size]))
             doc += (f". History window: {WINDOW_INPUT} [N, {size}] float32 (zeros at the start of a flight) -> "
                     f"{WINDOW_OUTPUT} (feed it back as {WINDOW_INPUT} at the next step)")
-        doc += f". Network input: {window_rule(policy.history, policy.dt_s)}"
+        doc += f". Network input: {window_rule(policy.history, policy.dt_s, policy.allocation_input)}"
     if policy.symmetry is not None:
-        doc += f". Action: {symmetry_rule(policy.history, policy.symmetry)}"
+        doc += f". Action: {symmetry_rule(policy.history, policy.symmetry, policy.allocation_input)}"
     if allocated:
         inputs.append(helper.make_tensor_value_info(ALLOCATION_INPUT, TensorProto.DOUBLE, ["N", STATE_SIZE]))
         outputs.append(helper.make_tensor_value_info(ALLOCATION_OUTPUT, TensorProto.DOUBLE, ["N", STATE_SIZE]))
@@ -462,10 +481,12 @@ def to_onnx(policy: ExportedPolicy) -> bytes:
         props[RATE_KEY] = rate
     if policy.history is not None:
         names = {"input": WINDOW_INPUT, "output": WINDOW_OUTPUT} if windowed else {}
-        props[WINDOW_KEY] = json.dumps({**window_constants(policy.history, policy.dt_s), **names}, sort_keys=True)
+        props[WINDOW_KEY] = json.dumps({**window_constants(policy.history, policy.dt_s, policy.allocation_input), **names},
+                                       sort_keys=True)
         props[RATE_KEY] = rate
     if policy.symmetry is not None:
-        props[SYMMETRY_KEY] = json.dumps(symmetry_constants(policy.symmetry, policy.history), sort_keys=True)
+        props[SYMMETRY_KEY] = json.dumps(symmetry_constants(policy.symmetry, policy.history, policy.allocation_input),
+                                         sort_keys=True)
     if allocated:
         props[ALLOCATION_KEY] = json.dumps({**allocation_constants(policy.dt_s, policy.allocation_settings),
                                             "input": ALLOCATION_INPUT, "output": ALLOCATION_OUTPUT}, sort_keys=True)

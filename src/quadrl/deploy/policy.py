@@ -30,7 +30,11 @@ in-flight estimates of the motors' efficiencies (``motor_allocation``, :mod:`qua
 vehicle as a further state (ONNX ``allocation`` in, ``allocation_out`` out; C members of
 ``quadrl_policy_state``), stepped by :func:`allocation_rule`, the Python operations in their order,
 so the state is the Python one bit for bit given the same commands. ``allocation=False`` exports the
-commands as the network gives them (``LearnedController(..., allocation=False)``).
+commands as the network gives them (``LearnedController(..., allocation=False)``). A policy trained
+with ``allocation_input`` also reads the allocation's estimated deficits ``float32(1 - e)``, the
+window row's last four entries (:attr:`ExportedPolicy.allocation_input`), from the allocation state
+the export carries, before this step's update, as the Python controller reads them; such a file
+cannot be exported without its allocation.
 """
 
 from __future__ import annotations
@@ -135,53 +139,61 @@ def window_size(history: int) -> int:
     return history * (OBS_WIDTH + ACT_WIDTH) + 1 if history > 0 else 0
 
 
-def window_rule(history: int, dt_s: float = CONTROL_DT_S) -> str:
+def window_rule(history: int, dt_s: float = CONTROL_DT_S, deficits: bool = False) -> str:
     """The adaptive network's input and its window state, in words (as
-    :class:`~quadrl.policy.history.HistoryWindow` and :class:`~quadrl.policy.inputs.ActorInputs`)."""
-    k, width = history, input_width(history)
+    :class:`~quadrl.policy.history.HistoryWindow` and :class:`~quadrl.policy.inputs.ActorInputs`);
+    ``deficits``: the row ends with the motor allocation's estimated deficits (``allocation_input``)."""
+    k, width = history, input_width(history, deficits)
     seen = "o = the observation as the network reads it (obs, with obs[0:3] shifted by the position integral where the export carries it)"
     period = (f"the last entry is float32(dt / {PERIOD_SCALE_S!r} s) = {float(period_entry(dt_s))!r} (dt = {dt_s!r} s, "
               f"the control period)")
+    then = ", then the period, then d (4)" if deficits else ", then the period"
+    deficit = ("; d = float32(1 - e), e the motor allocation's efficiency estimates as its state holds them before "
+               "this step's update (0: healthy)") if deficits else ""
     if k == 0:
-        return f"the network reads {width} values: {seen}, then the period; {period}; no window (K = 0)"
+        return f"the network reads {width} values: {seen}{then}; {period}{deficit}; no window (K = 0)"
     return (f"the network reads {width} values: o_t (12), o_(t-1) .. o_(t-{k}) (12 each, newest first), a_(t-1) .. "
-            f"a_(t-{k}) (4 each, newest first), then the period; {seen}; a = the action it gave, clipped to [-1, 1]; "
+            f"a_(t-{k}) (4 each, newest first){then}; {seen}; a = the action it gave, clipped to [-1, 1]; "
             f"at the first step of a flight the window holds o_t {k} times and actions 0; after each step o_t and a_t "
-            f"enter the window at the front and the oldest leave; {period}")
+            f"enter the window at the front and the oldest leave; {period}{deficit}")
 
 
-def window_constants(history: int, dt_s: float = CONTROL_DT_S) -> dict:
-    """The window's layout and rule, as the exports' metadata records them."""
-    return {"history": history, "input_size": input_width(history), "state_size": window_size(history),
+def window_constants(history: int, dt_s: float = CONTROL_DT_S, deficits: bool = False) -> dict:
+    """The window's layout and rule, as the exports' metadata records them (``allocation_input``
+    only where the row ends with the allocation's deficits, so that other exports' metadata stays as it was)."""
+    return {"history": history, "input_size": input_width(history, deficits), "state_size": window_size(history),
             "period": float(period_entry(dt_s)), "period_scale_s": PERIOD_SCALE_S, "dt_s": dt_s,
-            "rule": window_rule(history, dt_s)}
+            **({"allocation_input": True} if deficits else {}), "rule": window_rule(history, dt_s, deficits)}
 
 
-def symmetry_rule(history: int | None, symmetry: str = HALF_TURN) -> str:
-    """The averaged action in words, for the exports' doc strings and headers."""
+def symmetry_rule(history: int | None, symmetry: str = HALF_TURN, deficits: bool = False) -> str:
+    """The averaged action in words, for the exports' doc strings and headers (``deficits``: the
+    row ends with the allocation's deficits, relabelled as the motors)."""
     row = "the 12 values" if history is None else "the window's row"
+    relabelled = ", and the deficits' motors alike" if deficits else ""
     motors = ", ".join(str(int(k)) for k in ACTION_SOURCE)
     if symmetry == HALF_TURN:
         return ("the network's action averaged with its mirror image under the half turn (quadrl.policy.symmetry): "
                 f"0.5 * (a + b[{motors}]), b the network's action on {row} mirrored as in[source[k]] * sign[k], "
-                "the observation (e_x, e_y, phi, theta, u, v, p, q) negated and the past actions' motors 1 <-> 3, 2 <-> 4")
-    tables = mirror_tables(symmetry, history)
+                f"the observation (e_x, e_y, phi, theta, u, v, p, q) negated and the past actions' motors 1 <-> 3, 2 <-> 4{relabelled}")
+    tables = mirror_tables(symmetry, history, deficits)
     terms = ", ".join(f"{name} {chr(ord('b') + j)}[{', '.join(str(int(k)) for k in t[2])}]"
                       for j, (name, t) in enumerate(zip(ELEMENTS[symmetry], tables)))
     return ("the network's action averaged with its mirror images under the half turn and the reflections in the "
             f"diagonals x = y and x = -y (quadrl.policy.symmetry): 0.25 * ((a + b[P_b]) + (c[P_c] + d[P_d])), a the "
             f"network's action on {row}, b, c, d on {row} mirrored as in[source[k]] * sign[k] by each map's table "
-            f"(the metadata's elements), the motors relabelled: {terms}")
+            f"(the metadata's elements), the motors relabelled{relabelled}: {terms}")
 
 
-def symmetry_constants(symmetry: str, history: int | None) -> dict:
+def symmetry_constants(symmetry: str, history: int | None, deficits: bool = False) -> dict:
     """The mirror's tables, as the exports' metadata records them: the half turn's at the top level
     (``source``, ``sign``, ``action_source``), every map's in ``elements``."""
-    source, sign = mirror_table(history)
+    source, sign = mirror_table(history, deficits=deficits)
     elements = [{"map": name, "source": t[0].tolist(), "sign": t[1].tolist(), "action_source": t[2].tolist()}
-                for name, t in zip(ELEMENTS[symmetry], mirror_tables(symmetry, history))]
+                for name, t in zip(ELEMENTS[symmetry], mirror_tables(symmetry, history, deficits))]
     return {"symmetry": symmetry, "source": source.tolist(), "sign": sign.tolist(),
-            "action_source": ACTION_SOURCE.tolist(), "elements": elements, "rule": symmetry_rule(history, symmetry)}
+            "action_source": ACTION_SOURCE.tolist(), "elements": elements,
+            "rule": symmetry_rule(history, symmetry, deficits)}
 
 
 @dataclass(frozen=True)
@@ -222,11 +234,19 @@ class ExportedPolicy:
     allocation_settings: AllocationSettings | None = None
     """The motor allocation's K, T, G, F (:mod:`quadrl.policy.allocation`) where the policy file asks
     for one and the export carries it; None: the network's commands are sent as they are."""
+    allocation_input: bool = False
+    """The network also reads the allocation's estimated deficits, the window row's last four
+    entries (a policy trained with ``allocation_input``; then :attr:`allocation_settings` is set)."""
+
+    def __post_init__(self):
+        if self.allocation_input and (self.allocation_settings is None or self.history is None):
+            raise ValueError("an export whose network reads the allocation's deficits (allocation_input) needs its "
+                             "window (history) and its motor allocation (allocation_settings)")
 
     @property
     def input_size(self) -> int:
         """Width of the network's input: 12, or the adaptive window's row."""
-        return OBS_SIZE if self.history is None else input_width(self.history)
+        return OBS_SIZE if self.history is None else input_width(self.history, self.allocation_input)
 
     def provenance_json(self) -> str:
         """The provenance as canonical JSON (sorted keys), the same bytes for the same input."""
@@ -349,9 +369,6 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
     if learned.allocation_settings is not None and learned.pid is not None:
         raise ValueError(f"policy file {path} asks a cascade for a motor allocation (motor_allocation), which the "
                          "exports do not carry beside the velocity PID; export it with --no-allocation")
-    if learned.allocation_input:
-        raise ValueError(f"policy file {path} reads its motor allocation's estimates (allocation_input), which the ONNX "
-                         "and C exports do not feed the network yet; fly it in Python (quadrl.controllers.load)")
     metadata = {k: v for k, v in learned.metadata.items() if k != "actor"}
     gains = learned.pid.gains if learned.pid is not None else None
     provenance = {
@@ -370,10 +387,11 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
         provenance["velocity_gains"] = gains.to_dict()
     if learned.use_integral:
         provenance["position_integral"] = integral_constants(dt_s, learned.integral_settings)
+    deficits = learned.allocation_input  # the controller refuses such a file without its allocation
     if learned.history is not None:
-        provenance["history_window"] = window_constants(learned.history, dt_s)
+        provenance["history_window"] = window_constants(learned.history, dt_s, deficits)
     if learned.symmetry is not None:
-        provenance["symmetry"] = symmetry_constants(learned.symmetry, learned.history)
+        provenance["symmetry"] = symmetry_constants(learned.symmetry, learned.history, deficits)
     if allocated is not None:
         provenance["motor_allocation"] = allocation_constants(dt_s, allocated)
     if stepped:
@@ -381,6 +399,6 @@ def read_policy(controller: str, policy: str | Path | None = None, integral: boo
     elif control_hz is not None:
         raise ValueError(f"control_hz = {control_hz!r}: the network alone of {controller!r} keeps no state and has no "
                          "control period; leave control_hz out")
-    width = OBS_SIZE if learned.history is None else input_width(learned.history)
+    width = OBS_SIZE if learned.history is None else input_width(learned.history, deficits)
     return ExportedPolicy(controller, layers_of(learned.actor, width), gains, provenance, learned.use_integral,
-                          learned.history, dt_s, learned.integral_settings, learned.symmetry, allocated)
+                          learned.history, dt_s, learned.integral_settings, learned.symmetry, allocated, deficits)

@@ -261,6 +261,14 @@ class AdaptiveConfig:
     what the allocation already corrects from what is left to it; the finished policy file asks to
     be flown so. A warm start from a file without these columns begins with zero weights on them
     (the same actions). False [chosen: as every run before round 22 was trained]."""
+    allocation_dropout: float = 0.0
+    """With :attr:`motor_allocation`: the share of training episodes in which the allocation sits
+    out, drawn per episode: the motors get the actor's own commands and its estimates stay at
+    healthy (the actor reads zero deficits where :attr:`allocation_input` is on), so that the actor
+    still learns to fly a weak motor itself, as it must in a flight's first second, before the
+    allocation's estimate has moved (round 22: trained with the allocation in every episode, a
+    fresh run left the weak motor to it and tipped over). The test flights and the flying
+    controller always fly with it. 0 [chosen: as every run before round 23 was trained]."""
 
     def __post_init__(self):
         check_history(self.history)
@@ -268,7 +276,7 @@ class AdaptiveConfig:
                              ("leg_s", 0.5, 120.0), ("jump_m", 0.1, 2.0), ("first_target_m", 0.0, 1.0), ("start_m", 0.05, 1.0),
                              ("max_load", 0.0, 3.0), ("min_thrust_to_weight", 1.0, 4.0), ("survival_bonus", 0.0, 10.0),
                              ("arrival_bonus", 0.0, 10.0), ("rate_penalty", 0.0, 10.0), ("curriculum", 0.0, 1.0),
-                             ("agile_error_weight", 0.1, 10.0)):
+                             ("agile_error_weight", 0.1, 10.0), ("allocation_dropout", 0.0, 1.0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and lo <= value <= hi):
                 raise ValueError(f"adaptive config: {name} = {value!r} must be a number in [{lo:g}, {hi:g}]")
@@ -294,6 +302,9 @@ class AdaptiveConfig:
         elif self.allocation_input:
             raise ValueError("adaptive config: allocation_input = true reads the motor allocation's estimates; "
                              "give motor_allocation ({} for the module's settings) or set allocation_input to false")
+        elif self.allocation_dropout:
+            raise ValueError(f"adaptive config: allocation_dropout = {self.allocation_dropout!r} is a share of episodes "
+                             "without the motor allocation; give motor_allocation ({} for the module's settings) or set it to 0")
         if self.balanced_lift and self.hover_lift:
             raise ValueError("adaptive config: balanced_lift and hover_lift are two rules for the same lift check; set one")
         ranges = _checked_ranges("ranges", self.ranges)
@@ -378,6 +389,10 @@ def usable_motors(efficiency: np.ndarray, balanced: bool, hover: bool = False) -
         return hover_motors(f)
     return 2.0 + 2.0 * f if balanced else 3.0 + f
 
+
+DROPOUT_STREAM = 0x64726F70
+"""The second seed word of each family's allocation-dropout draws ("drop"), so that they are a
+stream of their own and a run without dropout draws its episodes as before [chosen]."""
 
 NEUTRAL_EFFECTS = {"inertia_scale": 1.0, "latency": 0, "motor_delay": 0.0, "rpm_max": MAX_RPM, "motor_fault": 1.0,
                    "wind": {"strength": 0.0, "gust": 0.0}, "noise": 0.0}
@@ -587,6 +602,9 @@ class AdaptiveTrainingEnv:
         self.allocations = [None if settings is None else MotorAllocation(env.num_envs, env.core.dt, settings)
                             for env, _ in self.parts]
         """Each family's motor allocation (``config.motor_allocation``), else None."""
+        self.sitting_out = [np.zeros(env.num_envs, bool) for env, _ in self.parts]
+        """Each family's vehicles whose allocation sits out this episode (``config.allocation_dropout``)."""
+        self._dropout_draws = [np.random.default_rng([k, DROPOUT_STREAM]) for k in range(len(self.parts))]
 
     def _seen(self, k: int, obs: np.ndarray, restarted=None) -> np.ndarray:
         """What family ``k``'s actors read of ``obs``: the observation, or with the integral on, the
@@ -602,6 +620,17 @@ class AdaptiveTrainingEnv:
         """Family ``k``'s allocation estimates where the actor reads them (``config.allocation_input``),
         else None: as they stand after this step's re-scaling, what the next step's actor acts on."""
         return self.allocations[k].estimate if self.config.allocation_input else None
+
+    def _draw_sitting_out(self, k: int, index=None) -> None:
+        """Draw which of family ``k``'s vehicles (those at ``index``; all when None) fly their
+        next episode without the allocation; draws nothing where ``allocation_dropout`` is 0, so
+        that a run without it draws what it did before the option existed."""
+        share = self.config.allocation_dropout
+        if not share or self.allocations[k] is None:
+            return
+        out = self.sitting_out[k]
+        where = np.arange(len(out)) if index is None else np.asarray(index)
+        out[where] = self._dropout_draws[k].random(len(where)) < share
 
     def set_progress(self, fraction: float) -> None:
         """Where training is (share of its budget): sets the curriculum of every family."""
@@ -625,6 +654,9 @@ class AdaptiveTrainingEnv:
             window.reset(np.arange(env.num_envs), seen)
             if self.allocations[k] is not None:
                 self.allocations[k].reset()
+            if part_seed is not None:
+                self._dropout_draws[k] = np.random.default_rng([part_seed, DROPOUT_STREAM])
+            self._draw_sitting_out(k)
             self._last_obs[k] = seen
             rows.append(window.inputs(seen, self._estimates(k)))
         self.privileged = np.concatenate([privileged_features(env.core) for env, _ in self.parts])
@@ -641,9 +673,14 @@ class AdaptiveTrainingEnv:
             allocation = self.allocations[k]
             # The allocation reads the observation the actor answered (its body rates), as in flight.
             sent = a if allocation is None else allocation.allocate(a, self._last_obs[k])
+            out = np.flatnonzero(self.sitting_out[k])
+            if out.size:  # the allocation sits out: their motors get the actor's commands, its estimates stay healthy
+                sent[out] = np.clip(a[out], -1.0, 1.0)
+                allocation.reset(out)
             obs, reward, term, trunc, _ = env.step(sent)
             if allocation is not None and restarting.size:
                 allocation.reset(restarting)  # they were reset, not stepped: their next flight starts healthy
+                self._draw_sitting_out(k, restarting)
             seen = self._seen(k, obs, restarting)
             window.push(self._last_obs[k], a)
             if restarting.size:
