@@ -145,7 +145,7 @@ def window_rule(history: int, dt_s: float = CONTROL_DT_S, deficits: bool = False
     ``deficits``: the row ends with the motor allocation's estimated deficits (``allocation_input``)."""
     k, width = history, input_width(history, deficits)
     seen = "o = the observation as the network reads it (obs, with obs[0:3] shifted by the position integral where the export carries it)"
-    period = (f"the last entry is float32(dt / {PERIOD_SCALE_S!r} s) = {float(period_entry(dt_s))!r} (dt = {dt_s!r} s, "
+    period = (f"the {'period' if deficits else 'last'} entry is float32(dt / {PERIOD_SCALE_S!r} s) = {float(period_entry(dt_s))!r} (dt = {dt_s!r} s, "
               f"the control period)")
     then = ", then the period, then d (4)" if deficits else ", then the period"
     deficit = ("; d = float32(1 - e), e the motor allocation's efficiency estimates as its state holds them before "

@@ -626,7 +626,7 @@ class AdaptiveTrainingEnv:
         next episode without the allocation; draws nothing where ``allocation_dropout`` is 0, so
         that a run without it draws what it did before the option existed."""
         share = self.config.allocation_dropout
-        if not share or self.allocations[k] is None:
+        if not share:  # (the config refuses a share without motor_allocation)
             return
         out = self.sitting_out[k]
         where = np.arange(len(out)) if index is None else np.asarray(index)
@@ -673,8 +673,8 @@ class AdaptiveTrainingEnv:
             allocation = self.allocations[k]
             # The allocation reads the observation the actor answered (its body rates), as in flight.
             sent = a if allocation is None else allocation.allocate(a, self._last_obs[k])
-            out = np.flatnonzero(self.sitting_out[k])
-            if out.size:  # the allocation sits out: their motors get the actor's commands, its estimates stay healthy
+            out = np.flatnonzero(self.sitting_out[k]) if self.config.allocation_dropout else ()
+            if len(out):  # the allocation sits out: their motors get the actor's commands, its estimates stay healthy
                 sent[out] = np.clip(a[out], -1.0, 1.0)
                 allocation.reset(out)
             obs, reward, term, trunc, _ = env.step(sent)
